@@ -49,3 +49,6 @@ def _root(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """affordgrasp command line."""
+    from affordgrasp.cli._common import show_library_warnings
+
+    show_library_warnings()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import sys
 from collections.abc import Iterator
@@ -36,6 +37,21 @@ def reported_errors() -> Iterator[None]:
     except AffordGraspError as exc:
         err_console.print(f"error: {exc}", markup=False, soft_wrap=True)
         raise typer.Exit(EXIT_FAILED) from None
+
+
+class _WarningLine(logging.Handler):
+    """The library's warnings as ``warning: ...`` lines on stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        err_console.print(f"warning: {record.getMessage()}", markup=False, soft_wrap=True)
+
+
+def show_library_warnings() -> None:
+    """Show the library's warnings (once per process, however many commands run)."""
+    logger = logging.getLogger("affordgrasp")
+    if not any(isinstance(h, _WarningLine) for h in logger.handlers):
+        handler = _WarningLine(level=logging.WARNING)
+        logger.addHandler(handler)
 
 
 def _jsonable(value: Any) -> Any:

@@ -13,7 +13,6 @@ from affordgrasp.cli._app import app
 from affordgrasp.cli._common import console, err_console, print_json, progress_bar, reported_errors
 from affordgrasp.datasets.builtin import DEFAULT_DIR, BuiltinDataset, BuiltinView, build_builtin, is_built, load_builtin
 from affordgrasp.errors import DatasetError
-from affordgrasp.io.preprocess import SupportPlane
 from affordgrasp.pipeline import GraspPlan, plan_grasps
 
 
@@ -27,7 +26,7 @@ def demo_command(
 ) -> None:
     """Fit and plan grasps on the built-in data set's held-out views; print a summary."""
     with reported_errors():
-        dataset = _dataset(data, seed)
+        dataset = built_dataset(data, seed)
         views = [v for v in dataset.views_in_split(split) if v.view_index == 0 and v.elevation_deg == elevation]
         if not views:
             raise DatasetError(f"expected views of split {split!r} at {elevation:g} degrees in {data}, found none")
@@ -66,7 +65,8 @@ def demo_command(
     )
 
 
-def _dataset(root: Path, seed: int) -> BuiltinDataset:
+def built_dataset(root: Path, seed: int) -> BuiltinDataset:
+    """The built-in data set at ``root``, built first (with a progress bar) when absent."""
     if is_built(root):
         return load_builtin(root)
     err_console.print(f"building the built-in data set in {root} (once)")
@@ -77,11 +77,8 @@ def _dataset(root: Path, seed: int) -> BuiltinDataset:
 
 def _run(view: BuiltinView, seed: int) -> dict[str, Any]:
     cloud = view.load_cloud(frame="camera")
-    # The table z = 0 in the camera frame: p_table = R p_cam + t.
-    rotation, translation = view.cam2table[:3, :3], view.cam2table[:3, 3]
-    plane = SupportPlane(normal=rotation[2], offset_m=float(translation[2]))
     plan: GraspPlan = plan_grasps(
-        cloud.points_m, colors_rgb=cloud.colors_rgb, viewpoint=np.zeros(3), support_plane=plane,
+        cloud.points_m, colors_rgb=cloud.colors_rgb, viewpoint=np.zeros(3), support_plane=view.table_plane(),
         frame_id="camera", rng=np.random.default_rng(seed),
     )
     return {"object": view.object_name, "view": view.rgb_path.name, **plan.to_dict()}

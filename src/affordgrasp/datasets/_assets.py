@@ -52,6 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from affordgrasp.errors import DatasetError, UnknownLabelError
+from affordgrasp.knowledge.schema import default_schema
 
 if TYPE_CHECKING:
     import trimesh
@@ -74,11 +75,13 @@ __all__ = [
     "posed_mesh",
 ]
 
-SHAPES = ("box", "cylinder", "irregular", "long", "round")
-TEXTURES = ("aluminium", "cardboard", "coarse", "fabric", "glass", "plastic", "rubber", "smooth")
-CATEGORIES = ("container", "food", "personal", "miscellaneous", "utensils")
-ENVIRONMENTS = ("bathroom", "bedroom", "play-room", "closet", "kitchen", "livingroom", "office")
-AFFORDANCES = ("to_contain", "to_eat", "to_hand_over", "to_clean", "to_wear", "to_brush", "to_squeeze")
+# The annotation table speaks the thesis's vocabulary, as the default schema holds it.
+_SCHEMA = default_schema()
+SHAPES = _SCHEMA.attribute("shape").entities
+TEXTURES = _SCHEMA.attribute("texture").entities
+CATEGORIES = _SCHEMA.attribute("category").entities
+ENVIRONMENTS = _SCHEMA.attribute("environment").entities
+AFFORDANCES = _SCHEMA.affordances
 SPLITS = ("train", "test")
 
 _COLUMNS = ("name", "package", "module", "mesh", "texture_file", "rgba", "scale", "up_axis", "source",

@@ -79,6 +79,7 @@ from affordgrasp.datasets._render import (
 from affordgrasp.errors import CloudFormatError, DatasetError, InputError, UnknownLabelError
 from affordgrasp.io.clouds import Cloud, read_cloud, write_cloud
 from affordgrasp.io.files import atomic_write
+from affordgrasp.io.preprocess import SupportPlane
 
 __all__ = [
     "FORMAT",
@@ -233,6 +234,12 @@ class BuiltinView:
         points = cloud.points_m @ pose[:3, :3].T + pose[:3, 3]
         return Cloud(points_m=points, colors_rgb=cloud.colors_rgb, fields={}, width=len(points), height=1,
                      sensor2cloud=pose)
+
+    def table_plane(self) -> SupportPlane:
+        """The table top (z = 0 of the table frame) in the camera frame, normal towards the object."""
+        rotation, translation = self.cam2table[:3, :3], self.cam2table[:3, 3]
+        # p_table = R p_cam + t, so z_table = R[2] . p_cam + t_z.
+        return SupportPlane(normal=rotation[2], offset_m=float(translation[2]))
 
     @property
     def _crop_shape(self) -> tuple[int, int]:

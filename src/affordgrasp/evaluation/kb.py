@@ -1,0 +1,269 @@
+"""Attribute accuracy and knowledge-base affordance accuracy on the built-in held-out objects.
+
+The experiment of thesis 4.3 (table 4.2, figure 4.8) on the built-in data set:
+
+1. Backbone features of every view's RGB crop; one head per attribute trained on the views
+   of the ``train`` objects (folds grouped by object).
+2. Each view's attributes: head posteriors fused with the label-free sources (shape from the
+   superquadric fitted to the view's cloud, category from the ImageNet classes).
+3. The knowledge base learns from the training views' posteriors -- out-of-fold, from heads
+   that never saw the object, so that it learns what held-out posteriors look like -- and
+   their annotated affordances, then predicts the ``test`` views.
+4. Environment conditions (thesis figure 4.8, without / with environment): ``none`` (the
+   attribute is left out, in training and test), ``head`` (the rooms the crop's head says
+   the object is typical of) and ``room`` (the robot is told the room: the object's first
+   annotated environment).
+
+Accuracy: an attribute is right when its most likely entity is the annotated one (for the
+environment: one of the object's two annotated rooms); an affordance prediction is top-1
+right when its best affordance is one of the object's affordances, top-3 when one of those
+is among its three best.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from affordgrasp.datasets.builtin import BuiltinDataset, BuiltinView
+from affordgrasp.datasets.labelled import LabelledImage
+from affordgrasp.errors import AffordGraspError, DatasetError
+from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
+from affordgrasp.knowledge.kb import REASONERS, KnowledgeBase
+from affordgrasp.knowledge.schema import Schema
+from affordgrasp.perception.fusion import FusionOptions, fuse
+from affordgrasp.perception.heads import AttributeModel, HeadOptions
+from affordgrasp.perception.imagenet import imagenet_table
+from affordgrasp.perception.sources import category_from_imagenet, environment_from_room, shape_from_superquadric
+from affordgrasp.perception.training import train_attribute_model
+
+__all__ = ["ENVIRONMENT_CONDITIONS", "KBEvaluation", "AffordanceScore", "ViewResult", "evaluate_kb"]
+
+logger = logging.getLogger(__name__)
+
+ENVIRONMENT_CONDITIONS = ("none", "head", "room")
+#: The thesis's figures (table 4.2; figure 4.8 without / with environment), for reports.
+THESIS_ATTRIBUTE_ACCURACY = {"shape": 0.9571, "texture": 0.9883, "category": 0.9991, "environment": 0.7650}
+THESIS_AFFORDANCE_ACCURACY = {"none": 0.9257, "with": 0.9681}
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class AffordanceScore:
+    condition: str
+    reasoner: str
+    top1: float
+    top3: float
+    n: int
+
+
+@dataclass(frozen=True)
+class ViewResult:
+    """One held-out view: its posteriors, and per (condition, reasoner) the ranked affordances."""
+
+    view: str
+    object_name: str
+    truth: Mapping[str, Any]
+    observation: Observation
+    ranked: Mapping[tuple[str, str], tuple[tuple[str, float], ...]]
+
+
+@dataclass(frozen=True)
+class KBEvaluation:
+    """Attributes
+    ----------
+    attribute_accuracy : Mapping[str, Mapping[str, float]]
+        attribute -> source (``head``, ``superquadric``, ``imagenet``, ``fused``) -> accuracy.
+    affordance : tuple of AffordanceScore
+        One per environment condition and reasoner.
+    confusion : Mapping[(condition, reasoner), (n_aff, n_aff) int]
+        Rows: the object's first affordance; columns: the predicted best one (schema order).
+    views : tuple of ViewResult
+    n_train_objects, n_test_objects, n_test_views : int
+    """
+
+    schema: Schema
+    attribute_accuracy: Mapping[str, Mapping[str, float]]
+    affordance: tuple[AffordanceScore, ...]
+    confusion: Mapping[tuple[str, str], NDArray[np.int64]]
+    views: tuple[ViewResult, ...] = field(repr=False)
+    n_train_objects: int = 0
+    n_test_objects: int = 0
+    n_test_views: int = 0
+
+    def score(self, condition: str, reasoner: str) -> AffordanceScore:
+        return next(s for s in self.affordance if s.condition == condition and s.reasoner == reasoner)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "objects": {"train": self.n_train_objects, "test": self.n_test_objects},
+            "test_views": self.n_test_views,
+            "attribute_accuracy": {a: {s: round(v, 4) for s, v in by.items()} for a, by in self.attribute_accuracy.items()},
+            "thesis_attribute_accuracy": THESIS_ATTRIBUTE_ACCURACY,
+            "affordance": [{"environment": s.condition, "reasoner": s.reasoner, "top1": round(s.top1, 4),
+                            "top3": round(s.top3, 4), "n": s.n} for s in self.affordance],
+            "thesis_affordance_accuracy": THESIS_AFFORDANCE_ACCURACY,
+            "affordances": list(self.schema.affordances),
+            "confusion": {f"{c}/{r}": m.tolist() for (c, r), m in self.confusion.items()},
+        }
+
+
+def _view_posteriors(schema: Schema, model: AttributeModel, features: NDArray[np.floating],
+                     probs: NDArray[np.floating] | None, shape_source: AttributePosterior | None,
+                     fusion: FusionOptions) -> dict[str, dict[str, AttributePosterior]]:
+    """attribute -> source -> posterior for one view (``fused`` included)."""
+    table = imagenet_table()
+    out: dict[str, dict[str, AttributePosterior]] = {}
+    for name in model.heads:
+        out.setdefault(name, {})["head"] = model.posterior(name, features)
+    if shape_source is not None and "shape" in out:
+        out["shape"]["superquadric"] = shape_source
+    if probs is not None and "category" in out:
+        category = category_from_imagenet(schema.attribute("category"), probs, table)
+        if category is not None:
+            out["category"]["imagenet"] = category
+    for sources in out.values():
+        sources["fused"] = fuse(list(sources.values()), options=fusion)
+    return out
+
+
+def _observation(schema: Schema, posteriors: Mapping[str, Mapping[str, AttributePosterior]], condition: str,
+                 annotated_room: str, name: str) -> Observation:
+    chosen = {a: by["fused"] for a, by in posteriors.items() if a != "environment"}
+    if "environment" in {a.name for a in schema.attributes}:
+        if condition == "head" and "environment" in posteriors:
+            chosen["environment"] = posteriors["environment"]["head"]
+        elif condition == "room":
+            chosen["environment"] = environment_from_room(schema.attribute("environment"), annotated_room)
+    return Observation(chosen, name)
+
+
+def _truth_correct(attribute: str, best: str, view: BuiltinView) -> bool:
+    annotation = view.annotation
+    if attribute == "environment":
+        return best in annotation.environments
+    return best == getattr(annotation, attribute)
+
+
+def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[LabelledImage],
+                features: NDArray[np.floating], imagenet_probs: NDArray[np.floating] | None,
+                shapes: Sequence[AttributePosterior | None], *, folds: int = 3,
+                head_options: HeadOptions = HeadOptions(), fusion: FusionOptions = FusionOptions(),
+                progress: Progress | None = None) -> KBEvaluation:
+    """Run the experiment above.
+
+    ``images``, ``features``, ``imagenet_probs`` and ``shapes`` (the superquadric shape
+    posterior of each view, None where the fit failed) are row for row over ``dataset.views``.
+    """
+    from sklearn.model_selection import GroupKFold
+
+    views = dataset.views
+    if not (len(images) == len(features) == len(shapes) == len(views)):
+        raise DatasetError(f"expected one image, feature row and shape per view ({len(views)}), got "
+                           f"{len(images)}, {len(features)}, {len(shapes)}")
+    train = np.array([v.annotation.split == "train" for v in views])
+    test = ~train
+    if not train.any() or not test.any():
+        raise DatasetError("expected views of both train and test objects, got only one split")
+    groups = np.array([v.object_name for v in views])
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(stage, done, total)
+
+    def head_model(rows: NDArray[np.bool_]) -> AttributeModel:
+        return train_attribute_model(schema, [images[i] for i in np.flatnonzero(rows)], features[rows],
+                                     backbone_name="evaluation", options=head_options)
+
+    # Out-of-fold posteriors for the training views, test posteriors from heads on all of train.
+    posteriors: list[dict[str, dict[str, AttributePosterior]] | None] = [None] * len(views)
+    train_idx = np.flatnonzero(train)
+    n_folds = min(folds, len(set(groups[train])))
+    splits = list(GroupKFold(n_splits=n_folds).split(train_idx, groups=groups[train_idx]))
+    for k, (fit_rows, held_rows) in enumerate(splits):
+        rows = np.zeros(len(views), bool)
+        rows[train_idx[fit_rows]] = True
+        model = head_model(rows)
+        for i in train_idx[held_rows]:
+            posteriors[i] = _view_posteriors(schema, model, features[i], None if imagenet_probs is None
+                                             else imagenet_probs[i], shapes[i], fusion)
+        report("training heads", k + 1, n_folds + 1)
+    model = head_model(train)
+    for i in np.flatnonzero(test):
+        posteriors[i] = _view_posteriors(schema, model, features[i], None if imagenet_probs is None
+                                         else imagenet_probs[i], shapes[i], fusion)
+    report("training heads", n_folds + 1, n_folds + 1)
+
+    test_idx = np.flatnonzero(test)
+    accuracy: dict[str, dict[str, float]] = {}
+    for attribute in schema.attributes:
+        sources = sorted({s for i in test_idx for s in posteriors[i].get(attribute.name, {})})
+        for source in sources:
+            hits = [_truth_correct(attribute.name, posteriors[i][attribute.name][source].best, views[i])
+                    for i in test_idx if source in posteriors[i].get(attribute.name, {})]
+            accuracy.setdefault(attribute.name, {})[source] = float(np.mean(hits))
+
+    scores, confusion = [], {}
+    ranked: dict[int, dict[tuple[str, str], tuple[tuple[str, float], ...]]] = {int(i): {} for i in test_idx}
+    observations: dict[int, Observation] = {}
+    for c, condition in enumerate(ENVIRONMENT_CONDITIONS):
+        training = [LabelledObservation(_observation(schema, posteriors[i], condition, views[i].annotation.environments[0],
+                                                     views[i].rgb_path.name),
+                                        {z: 1.0 for z in views[i].annotation.affordances}) for i in train_idx]
+        kb = KnowledgeBase(schema).fit(training)
+        for reasoner in REASONERS:
+            top1, top3 = [], []
+            matrix = np.zeros((len(schema.affordances),) * 2, dtype=np.int64)
+            for i in test_idx:
+                view = views[i]
+                observation = _observation(schema, posteriors[i], condition, view.annotation.environments[0],
+                                           view.rgb_path.name)
+                if condition == "head":
+                    observations[int(i)] = observation
+                prediction = kb.predict(observation, reasoner=reasoner)
+                names = [a for a, _ in prediction.affordances]
+                truth = set(view.annotation.affordances)
+                top1.append(names[0] in truth)
+                top3.append(bool(truth & set(names[:3])))
+                matrix[schema.affordance_index(view.annotation.affordances[0]), schema.affordance_index(names[0])] += 1
+                ranked[int(i)][(condition, reasoner)] = prediction.affordances
+            scores.append(AffordanceScore(condition, reasoner, float(np.mean(top1)), float(np.mean(top3)), len(top1)))
+            confusion[(condition, reasoner)] = matrix
+        report("knowledge base", c + 1, len(ENVIRONMENT_CONDITIONS))
+
+    results = tuple(
+        ViewResult(views[i].rgb_path.name, views[i].object_name, views[i].annotation.to_dict(), observations[int(i)],
+                   ranked[int(i)]) for i in test_idx)
+    return KBEvaluation(schema, accuracy, tuple(scores), confusion, results,
+                        n_train_objects=len(set(groups[train])), n_test_objects=len(set(groups[test])),
+                        n_test_views=len(test_idx))
+
+
+def superquadric_shapes(schema: Schema, dataset: BuiltinDataset, *, seed: int = 0,
+                        progress: Progress | None = None) -> list[AttributePosterior | None]:
+    """The superquadric shape posterior of every view (None where the view cannot be fitted)."""
+    from affordgrasp.pipeline import fit_cloud
+
+    if "shape" not in schema.attribute_names:
+        return [None] * len(dataset.views)
+    attribute = schema.attribute("shape")
+    out: list[AttributePosterior | None] = []
+    for k, view in enumerate(dataset.views):
+        cloud = view.load_cloud(frame="camera")
+        try:
+            fitted = fit_cloud(cloud.points_m, viewpoint=np.zeros(3), support_plane=view.table_plane(),
+                               rng=np.random.default_rng(seed))
+        except AffordGraspError as exc:
+            logger.warning("%s: no superquadric (%s)", view.cloud_path.name, exc)
+            out.append(None)
+            continue
+        fit = fitted.superquadric
+        out.append(shape_from_superquadric(attribute, fit, residual_m=fit.residual_m))
+        if progress is not None:
+            progress("fitting superquadrics", k + 1, len(dataset.views))
+    return out

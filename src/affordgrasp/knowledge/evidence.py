@@ -1,0 +1,223 @@
+"""What the knowledge base reasons over: one posterior per attribute, some possibly missing.
+
+Perception turns pixels and geometry into :class:`AttributePosterior` values; an evidence
+database (pracmln ``.db``) turns into the same values, hard facts as one-hot vectors and soft
+facts as their truth values. The knowledge base never sees an image.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from affordgrasp.datasets.pracmln import EvidenceRecord
+from affordgrasp.errors import InputError, UnknownLabelError
+from affordgrasp.knowledge.schema import Attribute, Schema
+
+__all__ = ["AttributePosterior", "Observation", "LabelledObservation", "observation_from_labels",
+           "observations_from_annotations",
+           "observations_from_evidence"]
+
+logger = logging.getLogger(__name__)
+
+# Posteriors are normalised; this is how far from 1 a given vector's sum may be.
+_SUM_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class AttributePosterior:
+    """A distribution over one attribute's entities, and where it came from.
+
+    Attributes
+    ----------
+    attribute : str
+        The attribute's name in the schema.
+    entities : tuple of str
+        The attribute's entities, in schema order.
+    probabilities : (n,) float
+        Non-negative, sums to 1, in the order of ``entities``.
+    source : str
+        What produced it: ``"head"``, ``"superquadric"``, ``"imagenet"``, ``"scene"``,
+        ``"room"``, ``"evidence"``, ``"fused"``, ...
+    reason : str
+        One human-readable line on why it says what it says.
+    """
+
+    attribute: str
+    entities: tuple[str, ...]
+    probabilities: NDArray[np.float64]
+    source: str
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        p = np.array(self.probabilities, dtype=np.float64)
+        if p.shape != (len(self.entities),):
+            raise InputError(f"expected {len(self.entities)} probabilities for {self.attribute}, got shape {p.shape}")
+        if not np.all(np.isfinite(p)) or np.any(p < 0.0) or abs(p.sum() - 1.0) > _SUM_TOLERANCE:
+            raise InputError(f"expected finite non-negative {self.attribute} probabilities summing to 1, "
+                             f"got {np.round(p, 6).tolist()}")
+        p.setflags(write=False)
+        object.__setattr__(self, "probabilities", p)
+
+    @classmethod
+    def one_hot(cls, attribute: Attribute, values: Sequence[str], *, source: str = "evidence",
+                reason: str = "") -> AttributePosterior:
+        """Equal mass on ``values`` (one entity, or an object's several contexts)."""
+        p = np.zeros(len(attribute.entities))
+        for value in values:
+            p[attribute.index(value)] += 1.0 / len(values)
+        return cls(attribute.name, attribute.entities, p, source, reason or f"given: {', '.join(values)}")
+
+    def ranked(self, k: int | None = None) -> list[tuple[str, float]]:
+        """(entity, probability) pairs, most likely first (ties in schema order)."""
+        order = np.argsort(-self.probabilities, kind="stable")[:k]
+        return [(self.entities[i], float(self.probabilities[i])) for i in order]
+
+    @property
+    def best(self) -> str:
+        return self.entities[int(np.argmax(self.probabilities))]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"attribute": self.attribute, "source": self.source, "reason": self.reason,
+                "probabilities": {e: round(float(p), 6) for e, p in zip(self.entities, self.probabilities)}}
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Posteriors about one object; an attribute absent from ``posteriors`` is missing evidence."""
+
+    posteriors: Mapping[str, AttributePosterior]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        for key, posterior in self.posteriors.items():
+            if key != posterior.attribute:
+                raise InputError(f"expected the posterior under {key!r} to be about {key}, got {posterior.attribute}")
+        object.__setattr__(self, "posteriors", MappingProxyType(dict(self.posteriors)))
+
+    def check(self, schema: Schema) -> None:
+        """Raise :class:`UnknownLabelError` if a posterior's attribute or entities are not the schema's."""
+        for name, posterior in self.posteriors.items():
+            attribute = schema.attribute(name)
+            if posterior.entities != attribute.entities:
+                raise UnknownLabelError(f"expected {name} entities {', '.join(attribute.entities)}, "
+                                        f"got {', '.join(posterior.entities)}")
+
+    def without(self, *attributes: str) -> Observation:
+        """The same observation with ``attributes`` missing (for ablations)."""
+        return Observation({k: v for k, v in self.posteriors.items() if k not in attributes}, self.name)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "attributes": {k: v.to_dict() for k, v in self.posteriors.items()}}
+
+
+@dataclass(frozen=True)
+class LabelledObservation:
+    """An observation with the affordances that hold for it (soft labels in [0, 1])."""
+
+    observation: Observation
+    affordances: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        bad = {k: v for k, v in self.affordances.items() if not 0.0 <= float(v) <= 1.0}
+        if bad:
+            raise InputError(f"expected affordance truths in [0, 1], got {bad}")
+        object.__setattr__(self, "affordances", MappingProxyType({k: float(v) for k, v in self.affordances.items()}))
+
+
+def observation_from_labels(schema: Schema, labels: Mapping[str, str | Sequence[str]], *,
+                            name: str = "", source: str = "evidence") -> Observation:
+    """One-hot posteriors from labels (attribute -> entity, or several for multi-context
+    attributes); unknown attributes or entities raise :class:`UnknownLabelError`."""
+    posteriors = {}
+    for attr_name, value in labels.items():
+        attribute = schema.attribute(attr_name)
+        values = [value] if isinstance(value, str) else list(value)
+        schema.check_labels(attr_name, values)
+        posteriors[attr_name] = AttributePosterior.one_hot(attribute, values, source=source)
+    return Observation(posteriors, name)
+
+
+def _posterior_from_truths(attribute: Attribute, truths: Mapping[str, float], where: str) -> AttributePosterior | None:
+    """Soft evidence -> distribution: the given truths, with what is left of 1 shared among the
+    entities not mentioned (explicitly false ones get 0)."""
+    p = np.array([truths.get(e, np.nan) for e in attribute.entities])
+    given = ~np.isnan(p)
+    total = float(np.nansum(p))
+    if total <= 0.0 and not np.any(~given):
+        return None  # every entity is said to be false: no usable evidence
+    if total < 1.0 and np.any(~given):
+        p[~given] = (1.0 - total) / np.count_nonzero(~given)
+    else:
+        p[~given] = 0.0
+    p = p / p.sum()
+    facts = ", ".join(f"{e}={truths[e]:g}" for e in attribute.entities if e in truths)
+    return AttributePosterior(attribute.name, attribute.entities, p, "evidence", f"{where}: {facts}")
+
+
+def observations_from_evidence(schema: Schema, records: Iterable[EvidenceRecord]) -> list[LabelledObservation]:
+    """One labelled observation per evidence record, in order.
+
+    Attributes a record does not mention are missing; a value outside the schema raises
+    :class:`UnknownLabelError` naming it; predicates the schema does not know (a grasp region,
+    say) are ignored with one warning listing them.
+    """
+    ignored: set[str] = set()
+    out = []
+    for record in records:
+        where = f"{record.source} database {record.database} entity {record.entity!r}"
+        by_predicate: dict[str, dict[str, float]] = {}
+        for (predicate, value), truth in record.truth.items():
+            by_predicate.setdefault(predicate, {})[value] = truth
+        posteriors = {}
+        affordances: dict[str, float] = {}
+        for predicate, truths in by_predicate.items():
+            if predicate == schema.affordance_predicate:
+                unknown = sorted(set(truths) - set(schema.affordances))
+                if unknown:
+                    raise UnknownLabelError(f"{where}: expected affordances in {', '.join(schema.affordances)}, "
+                                            f"got unknown {', '.join(map(repr, unknown))}")
+                affordances.update(truths)
+                continue
+            attribute = schema.attribute_of_predicate(predicate)
+            if attribute is None:
+                ignored.add(predicate)
+                continue
+            unknown = sorted(set(truths) - set(attribute.entities))
+            if unknown:
+                raise UnknownLabelError(f"{where}: expected {attribute.name} in {', '.join(attribute.entities)}, "
+                                        f"got unknown {', '.join(map(repr, unknown))}")
+            posterior = _posterior_from_truths(attribute, truths, where)
+            if posterior is not None:
+                posteriors[attribute.name] = posterior
+        out.append(LabelledObservation(Observation(posteriors, record.entity), affordances))
+    if ignored:
+        logger.warning("ignored predicates the schema %r does not know: %s", schema.name, ", ".join(sorted(ignored)))
+    return out
+
+
+def observations_from_annotations(schema: Schema, *, split: str | None = None) -> list[LabelledObservation]:
+    """The built-in annotation table (``affordgrasp/data/builtin_objects.csv``) as labelled
+    observations, one per object (``split`` keeps only ``"train"`` or ``"test"`` objects)."""
+    from affordgrasp.datasets._assets import catalogue
+
+    out = []
+    for asset in catalogue():
+        annotation = asset.annotation
+        if split is not None and annotation.split != split:
+            continue
+        labels = {"shape": annotation.shape, "texture": annotation.texture, "category": annotation.category,
+                  "environment": list(annotation.environments)}
+        known = {k: v for k, v in labels.items() if k in schema.attribute_names}
+        schema.check_labels("affordance", annotation.affordances)
+        out.append(LabelledObservation(observation_from_labels(schema, known, name=asset.name),
+                                       {z: 1.0 for z in annotation.affordances}))
+    if not out:
+        raise UnknownLabelError(f"expected split 'train' or 'test', got {split!r}")
+    return out

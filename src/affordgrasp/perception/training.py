@@ -1,0 +1,78 @@
+"""Training attribute heads on a labelled image set.
+
+Features come from the backbone (batched; pass a :class:`~affordgrasp.perception.backbone.CachedBackbone`
+to reuse them between runs), one :class:`~affordgrasp.perception.heads.AttributeHead` per
+attribute that has labels, folds grouped by object instance.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from affordgrasp.datasets.labelled import LabelledImage
+from affordgrasp.errors import DatasetError
+from affordgrasp.knowledge.schema import Schema
+from affordgrasp.perception.backbone import Backbone
+from affordgrasp.perception.heads import AttributeHead, AttributeModel, HeadOptions
+
+__all__ = ["extract_features", "train_attribute_model"]
+
+logger = logging.getLogger(__name__)
+
+#: progress(done, total) after each batch.
+Progress = Callable[[int, int], None]
+
+
+def extract_features(backbone: Backbone, images: Sequence[LabelledImage], *, batch_size: int = 32,
+                     progress: Progress | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32] | None]:
+    """(n, d) features and (n, 1000) ImageNet probabilities (None without an ImageNet head),
+    in the order of ``images``."""
+    features, probs = [], []
+    for start in range(0, len(images), batch_size):
+        batch = [item.load_rgb() for item in images[start:start + batch_size]]
+        output = backbone(batch)
+        features.append(output.features)
+        if output.imagenet_probs is not None:
+            probs.append(output.imagenet_probs)
+        if progress is not None:
+            progress(min(start + batch_size, len(images)), len(images))
+    if not features:
+        return np.zeros((0, backbone.feature_dim), np.float32), None
+    return np.vstack(features), (np.vstack(probs) if probs else None)
+
+
+def train_attribute_model(schema: Schema, images: Sequence[LabelledImage], features: NDArray[np.floating],
+                          *, backbone_name: str, options: HeadOptions = HeadOptions(),
+                          training: dict[str, Any] | None = None) -> AttributeModel:
+    """One head per schema attribute that at least two classes of ``images`` label.
+
+    ``features`` are the images' backbone features, row for row. Labels outside the schema
+    raise :class:`~affordgrasp.errors.UnknownLabelError`; an attribute with fewer than two
+    labelled classes is left without a head (logged).
+    """
+    if len(images) != len(features):
+        raise DatasetError(f"expected one feature row per image, got {len(features)} for {len(images)}")
+    if not images:
+        raise DatasetError("expected labelled images to train on, got none")
+    heads = {}
+    counts = {}
+    for attribute in schema.attributes:
+        rows = [i for i, item in enumerate(images) if attribute.name in item.labels]
+        labels = [images[i].labels[attribute.name] for i in rows]
+        schema.check_labels(attribute.name, labels)
+        if len(set(labels)) < 2:
+            logger.info("no head for %s: %d labelled image(s) of %d class(es)", attribute.name, len(rows),
+                        len(set(labels)))
+            continue
+        groups = [images[i].group for i in rows]
+        heads[attribute.name] = AttributeHead(options=options).fit(features[rows], labels, groups=groups)
+        counts[attribute.name] = {"images": len(rows), "groups": len(set(groups)), "classes": len(set(labels))}
+    if not heads:
+        raise DatasetError("expected at least one attribute with two or more labelled classes, got none")
+    return AttributeModel(schema, backbone_name, int(features.shape[1]), heads,
+                          {**(training or {}), "counts": counts})
