@@ -264,7 +264,7 @@ def evaluate_kb_command(
         THESIS_AFFORDANCE_ACCURACY,
         THESIS_ATTRIBUTE_ACCURACY,
         evaluate_kb,
-        superquadric_shapes,
+        superquadric_fits,
     )
     from affordgrasp.perception.backbone import CachedBackbone, EfficientNetLite0, FeatureCache
     from affordgrasp.perception.training import extract_features
@@ -279,8 +279,8 @@ def evaluate_kb_command(
             update = _progress_callback(progress)
             features, probs = extract_features(backbone, images,
                                                progress=lambda d, t: update("extracting features", d, t))
-            shapes = superquadric_shapes(schema, dataset, seed=seed, progress=update)
-            result = evaluate_kb(schema, dataset, images, features, probs, shapes, progress=update)
+            fits = superquadric_fits(dataset, seed=seed, progress=update)
+            result = evaluate_kb(schema, dataset, images, features, probs, fits, progress=update)
     if json_output:
         print_json(result.to_dict())
         return

@@ -36,10 +36,11 @@ from affordgrasp.errors import AffordGraspError, DatasetError
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
 from affordgrasp.knowledge.kb import REASONERS, KnowledgeBase
 from affordgrasp.knowledge.schema import Schema
-from affordgrasp.perception.fusion import FusionOptions, fuse
-from affordgrasp.perception.heads import AttributeModel, HeadOptions
-from affordgrasp.perception.imagenet import imagenet_table
-from affordgrasp.perception.sources import category_from_imagenet, environment_from_room, shape_from_superquadric
+from affordgrasp.geometry.fitting import SuperquadricFit
+from affordgrasp.perception.fusion import fuse
+from affordgrasp.perception.heads import HeadOptions
+from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
+from affordgrasp.perception.sources import environment_from_room
 from affordgrasp.perception.training import train_attribute_model
 
 __all__ = ["ENVIRONMENT_CONDITIONS", "KBEvaluation", "AffordanceScore", "ViewResult", "evaluate_kb"]
@@ -113,22 +114,16 @@ class KBEvaluation:
         }
 
 
-def _view_posteriors(schema: Schema, model: AttributeModel, features: NDArray[np.floating],
-                     probs: NDArray[np.floating] | None, shape_source: AttributePosterior | None,
-                     fusion: FusionOptions) -> dict[str, dict[str, AttributePosterior]]:
+def _view_posteriors(perceiver: AttributePerceiver, features: NDArray[np.floating],
+                     probs: NDArray[np.floating] | None, fit: SuperquadricFit | None) -> dict[str, dict[str, AttributePosterior]]:
     """attribute -> source -> posterior for one view (``fused`` included)."""
-    table = imagenet_table()
+    found = perceiver.sources(features=features, imagenet_probs=probs, superquadric=fit,
+                              residual_m=None if fit is None else fit.residual_m)
     out: dict[str, dict[str, AttributePosterior]] = {}
-    for name in model.heads:
-        out.setdefault(name, {})["head"] = model.posterior(name, features)
-    if shape_source is not None and "shape" in out:
-        out["shape"]["superquadric"] = shape_source
-    if probs is not None and "category" in out:
-        category = category_from_imagenet(schema.attribute("category"), probs, table)
-        if category is not None:
-            out["category"]["imagenet"] = category
-    for sources in out.values():
-        sources["fused"] = fuse(list(sources.values()), options=fusion)
+    for name, posteriors in found.items():
+        if posteriors:
+            out[name] = {p.source: p for p in posteriors}
+            out[name]["fused"] = fuse(posteriors, options=perceiver.options.fusion)
     return out
 
 
@@ -152,20 +147,20 @@ def _truth_correct(attribute: str, best: str, view: BuiltinView) -> bool:
 
 def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[LabelledImage],
                 features: NDArray[np.floating], imagenet_probs: NDArray[np.floating] | None,
-                shapes: Sequence[AttributePosterior | None], *, folds: int = 3,
-                head_options: HeadOptions = HeadOptions(), fusion: FusionOptions = FusionOptions(),
+                fits: Sequence[SuperquadricFit | None], *, folds: int = 3,
+                head_options: HeadOptions = HeadOptions(), options: PerceptionOptions = PerceptionOptions(),
                 progress: Progress | None = None) -> KBEvaluation:
     """Run the experiment above.
 
-    ``images``, ``features``, ``imagenet_probs`` and ``shapes`` (the superquadric shape
-    posterior of each view, None where the fit failed) are row for row over ``dataset.views``.
+    ``images``, ``features``, ``imagenet_probs`` and ``fits`` (the superquadric fitted to each
+    view's cloud, None where the fit failed) are row for row over ``dataset.views``.
     """
     from sklearn.model_selection import GroupKFold
 
     views = dataset.views
-    if not (len(images) == len(features) == len(shapes) == len(views)):
-        raise DatasetError(f"expected one image, feature row and shape per view ({len(views)}), got "
-                           f"{len(images)}, {len(features)}, {len(shapes)}")
+    if not (len(images) == len(features) == len(fits) == len(views)):
+        raise DatasetError(f"expected one image, feature row and fit per view ({len(views)}), got "
+                           f"{len(images)}, {len(features)}, {len(fits)}")
     train = np.array([v.annotation.split == "train" for v in views])
     test = ~train
     if not train.any() or not test.any():
@@ -176,9 +171,13 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
         if progress is not None:
             progress(stage, done, total)
 
-    def head_model(rows: NDArray[np.bool_]) -> AttributeModel:
-        return train_attribute_model(schema, [images[i] for i in np.flatnonzero(rows)], features[rows],
-                                     backbone_name="evaluation", options=head_options)
+    def perceiver(rows: NDArray[np.bool_]) -> AttributePerceiver:
+        model = train_attribute_model(schema, [images[i] for i in np.flatnonzero(rows)], features[rows],
+                                      backbone_name="evaluation", options=head_options)
+        return AttributePerceiver(schema, model=model, options=options)
+
+    def probs_of(i: int) -> NDArray[np.floating] | None:
+        return None if imagenet_probs is None else imagenet_probs[i]
 
     # Out-of-fold posteriors for the training views, test posteriors from heads on all of train.
     posteriors: list[dict[str, dict[str, AttributePosterior]] | None] = [None] * len(views)
@@ -188,15 +187,13 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
     for k, (fit_rows, held_rows) in enumerate(splits):
         rows = np.zeros(len(views), bool)
         rows[train_idx[fit_rows]] = True
-        model = head_model(rows)
+        fold_perceiver = perceiver(rows)
         for i in train_idx[held_rows]:
-            posteriors[i] = _view_posteriors(schema, model, features[i], None if imagenet_probs is None
-                                             else imagenet_probs[i], shapes[i], fusion)
+            posteriors[i] = _view_posteriors(fold_perceiver, features[i], probs_of(i), fits[i])
         report("training heads", k + 1, n_folds + 1)
-    model = head_model(train)
+    test_perceiver = perceiver(train)
     for i in np.flatnonzero(test):
-        posteriors[i] = _view_posteriors(schema, model, features[i], None if imagenet_probs is None
-                                         else imagenet_probs[i], shapes[i], fusion)
+        posteriors[i] = _view_posteriors(test_perceiver, features[i], probs_of(i), fits[i])
     report("training heads", n_folds + 1, n_folds + 1)
 
     test_idx = np.flatnonzero(test)
@@ -244,26 +241,21 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
                         n_test_views=len(test_idx))
 
 
-def superquadric_shapes(schema: Schema, dataset: BuiltinDataset, *, seed: int = 0,
-                        progress: Progress | None = None) -> list[AttributePosterior | None]:
-    """The superquadric shape posterior of every view (None where the view cannot be fitted)."""
+def superquadric_fits(dataset: BuiltinDataset, *, seed: int = 0,
+                     progress: Progress | None = None) -> list[SuperquadricFit | None]:
+    """The superquadric fitted to every view's cloud (None where the view cannot be fitted)."""
     from affordgrasp.pipeline import fit_cloud
 
-    if "shape" not in schema.attribute_names:
-        return [None] * len(dataset.views)
-    attribute = schema.attribute("shape")
-    out: list[AttributePosterior | None] = []
+    out: list[SuperquadricFit | None] = []
     for k, view in enumerate(dataset.views):
         cloud = view.load_cloud(frame="camera")
         try:
             fitted = fit_cloud(cloud.points_m, viewpoint=np.zeros(3), support_plane=view.table_plane(),
                                rng=np.random.default_rng(seed))
+            out.append(fitted.superquadric)
         except AffordGraspError as exc:
             logger.warning("%s: no superquadric (%s)", view.cloud_path.name, exc)
             out.append(None)
-            continue
-        fit = fitted.superquadric
-        out.append(shape_from_superquadric(attribute, fit, residual_m=fit.residual_m))
         if progress is not None:
             progress("fitting superquadrics", k + 1, len(dataset.views))
     return out

@@ -106,35 +106,46 @@ class AttributePerceiver:
             raise InputError("expected a backbone to look at images, got none")
         if scene is not None and room is not None:
             raise InputError("expected a scene image or a room name, got both")
-        found: dict[str, list[AttributePosterior]] = {a.name: [] for a in self.schema.attributes}
-        label_free = self.options.use_label_free
-        crop_probs = None
+        features = crop_probs = scene_probs = None
         if image is not None:
             output = self.backbone([image])
-            if self.model is not None:
-                for attribute in self.model.heads:
-                    if attribute in found:
-                        found[attribute].append(self.model.posterior(attribute, output.features[0]))
-            if output.imagenet_probs is not None:
-                crop_probs = output.imagenet_probs[0]
+            features = output.features[0]
+            crop_probs = None if output.imagenet_probs is None else output.imagenet_probs[0]
+        if scene is not None and self.options.use_label_free:
+            output = self.backbone(scene_tiles(scene, self.options.scene_grid))
+            scene_probs = None if output.imagenet_probs is None else output.imagenet_probs.mean(axis=0)
+        found = self.sources(features=features, imagenet_probs=crop_probs, superquadric=superquadric,
+                             residual_m=residual_m, scene_probs=scene_probs, room=room)
+        return Observation({k: fuse(v, options=self.options.fusion) for k, v in found.items() if v}, name)
+
+    def sources(self, *, features: NDArray[np.floating] | None = None,
+                imagenet_probs: NDArray[np.floating] | None = None, superquadric: Superquadric | None = None,
+                residual_m: float | None = None, scene_probs: NDArray[np.floating] | None = None,
+                room: str | None = None) -> dict[str, list[AttributePosterior]]:
+        """What each source says, attribute by attribute, before fusion: from the crop's backbone
+        ``features`` (d,) and ``imagenet_probs`` (1000,), the superquadric, the scene's mean
+        ImageNet probabilities (1000,) and a room name."""
+        found: dict[str, list[AttributePosterior]] = {a.name: [] for a in self.schema.attributes}
+        label_free = self.options.use_label_free
+        if features is not None and self.model is not None:
+            for attribute in self.model.heads:
+                if attribute in found:
+                    found[attribute].append(self.model.posterior(attribute, features))
         table = imagenet_table() if label_free else None
         if "shape" in found and superquadric is not None and label_free:
             self._add(found, shape_from_superquadric(self.schema.attribute("shape"), superquadric,
                                                      residual_m=residual_m, rules=self.options.shape_rules))
-        if "category" in found and crop_probs is not None and label_free:
-            self._add(found, category_from_imagenet(self.schema.attribute("category"), crop_probs, table,
+        if "category" in found and imagenet_probs is not None and label_free:
+            self._add(found, category_from_imagenet(self.schema.attribute("category"), imagenet_probs, table,
                                                     options=self.options.sources))
         if "environment" in found:
             environment = self.schema.attribute("environment")
             if room is not None:
                 found["environment"].append(environment_from_room(environment, room, options=self.options.sources))
-            if scene is not None and label_free:
-                output = self.backbone(scene_tiles(scene, self.options.scene_grid))
-                if output.imagenet_probs is not None:
-                    self._add(found, environment_from_imagenet(environment, output.imagenet_probs.mean(axis=0),
-                                                               table, options=self.options.sources))
-        posteriors = {k: fuse(v, options=self.options.fusion) for k, v in found.items() if v}
-        return Observation(posteriors, name)
+            if scene_probs is not None and label_free:
+                self._add(found, environment_from_imagenet(environment, scene_probs, table,
+                                                           options=self.options.sources))
+        return found
 
     @staticmethod
     def _add(found: dict[str, list[AttributePosterior]], posterior: AttributePosterior | None) -> None:
