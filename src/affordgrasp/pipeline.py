@@ -1,8 +1,10 @@
-"""The object-modelling stages end to end (thesis chapter 3).
+"""The stages end to end (thesis figure 5.1).
 
 ``fit_cloud``: pre-process one object's cloud and fit its superquadric.
 ``plan_grasps``: then grasp candidates (surface samples + observed points, Delaunay), dense grasp
-regions, and a 6-D hand pose per region, best first.
+regions, and a 6-D hand pose per region, best first (geometry only, thesis chapter 3).
+``constrained_grasps``: regions before and after the affordance constraint (thesis 5.1).
+``Pipeline``: attributes, affordances and affordance-constrained grasps for one observation.
 
 The cloud's frame is kept throughout: poses come out in it, named by ``frame_id``.
 """
@@ -10,7 +12,7 @@ The cloud's frame is kept throughout: poses come out in it, named by ``frame_id`
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -21,10 +23,18 @@ from numpy.typing import ArrayLike, NDArray
 from affordgrasp.geometry.fitting import FitOptions, SuperquadricFit, fit_superquadric
 from affordgrasp.geometry.hand import GraspPose, HandProfile, PoseOptions, hand_poses, load_hand
 from affordgrasp.geometry.regions import GraspRegion, RegionOptions, find_regions
+from affordgrasp.geometry.slabs import SlabOptions, central_slabs, heights_above, sector_indices, slab_indices, vertical_axis
 from affordgrasp.geometry.triangulation import CandidateOptions, GraspCandidates, grasp_candidates
+from affordgrasp.errors import InputError
 from affordgrasp.io.preprocess import Preprocessed, PreprocessOptions, SupportPlane, check_cloud, preprocess
+from affordgrasp.knowledge.evidence import Observation
+from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
+from affordgrasp.perception.backbone import Backbone
+from affordgrasp.perception.heads import AttributeModel
+from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
 
-__all__ = ["FittedCloud", "GraspPlan", "fit_cloud", "plan_grasps"]
+__all__ = ["ConstrainedGrasps", "FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PredictionResult",
+           "RankedRegion", "ScoringOptions", "constrained_grasps", "fit_cloud", "plan_grasps"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,3 +222,303 @@ def plan_grasps(
     )
     timings["poses"] = time.perf_counter() - start
     return GraspPlan(fitted, candidates, regions, poses, profile, MappingProxyType(timings))
+
+
+# -- affordance-constrained grasps (thesis 5.1) ----------------------------------------------------
+@dataclass(frozen=True)
+class ScoringOptions:
+    """How a region's score combines density, affordance, clearance and the hand's opening.
+
+    ``score = density x affordance_fit x clearance x opening``, each factor in [0, 1]:
+
+    * density: the region's geometric score (:mod:`affordgrasp.geometry.regions`);
+    * affordance_fit: the share of the region's candidates in the slabs the affordance allows
+      (all slabs for objects that are not to contain);
+    * clearance: the region centroid's height above the support over ``clearance_m``, at
+      most 1 -- a hand cannot close its fingers under a candle standing on a table (thesis
+      table 5.3); 1 without a support plane;
+    * opening: 1 when the hand's opening fits the object there, ``infeasible_factor`` if not.
+
+    Attributes
+    ----------
+    clearance_m : float
+        Height above the support from which a grasp is unhindered, metres (about two finger
+        widths of the iCub hand, whose fingers are 13 mm across).
+    infeasible_factor : float
+        Score factor of a region whose width the hand cannot span.
+    contain_affordance : str
+        The affordance whose objects are grasped on the central band (thesis: to contain).
+    contain_threshold : float
+        Probability of that affordance from which the band is used.
+    """
+
+    clearance_m: float = 0.025
+    infeasible_factor: float = 0.25
+    contain_affordance: str = "to_contain"
+    contain_threshold: float = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class RankedRegion:
+    """A grasp region with its hand pose and the factors of its score."""
+
+    region: GraspRegion
+    pose: GraspPose
+    score: float
+    density: float
+    affordance_fit: float
+    clearance: float
+    opening: float
+    height_m: float | None
+    slabs: tuple[int, ...]
+
+    def to_dict(self, rank: int) -> dict[str, Any]:
+        pose = self.pose
+        return {
+            "rank": rank,
+            "score": self.score,
+            "factors": {"density": self.density, "affordance_fit": self.affordance_fit,
+                        "clearance": self.clearance, "opening": self.opening},
+            "centroid_m": self.region.centroid_m.tolist(),
+            "n_points": self.region.n_points,
+            "height_m": self.height_m,
+            "slabs": list(self.slabs),
+            "pose": {"frame_id": pose.frame_id, "position_m": pose.position_m.tolist(),
+                     "quaternion_xyzw": pose.quaternion_xyzw.tolist(), "approach": pose.approach.tolist(),
+                     "closing_axis": pose.closing_axis.tolist(), "width_m": pose.width_m,
+                     "feasible": pose.feasible},
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class ConstrainedGrasps:
+    """Grasp regions before and after the affordance constraint, each list best first.
+
+    ``vertical`` is the axis the slabs follow (cloud frame), ``slab_of`` the slab of every
+    candidate, ``band`` the slabs allowed after the constraint (all of them for objects that
+    are not to contain), ``reason`` one line on what was done.
+    """
+
+    before: tuple[RankedRegion, ...]
+    after: tuple[RankedRegion, ...]
+    vertical: NDArray[np.float64]
+    slab_of: NDArray[np.int64]
+    band: tuple[int, ...]
+    contain: bool
+    reason: str
+
+
+def _ranked(regions: Sequence[GraspRegion], candidates: GraspCandidates, superquadric: SuperquadricFit,
+            hand: HandProfile, slab_of: NDArray[np.int64], band: tuple[int, ...], plane: SupportPlane | None,
+            frame_id: str, pose_options: PoseOptions, scoring: ScoringOptions) -> tuple[RankedRegion, ...]:
+    if not regions:
+        return ()
+    centroids = np.array([r.centroid_m for r in regions])
+    poses = hand_poses(centroids, superquadric, hand, frame_id=frame_id,
+                       support_normal=None if plane is None else plane.normal, options=pose_options)
+    heights = None if plane is None else heights_above(centroids, plane.normal, plane.offset_m)
+    allowed = np.isin(slab_of, band)
+    out = []
+    for k, (region, pose) in enumerate(zip(regions, poses, strict=True)):
+        fit = float(allowed[region.point_indices].mean())
+        clearance = 1.0 if heights is None else float(np.clip(heights[k] / scoring.clearance_m, 0.0, 1.0))
+        opening = 1.0 if pose.feasible else scoring.infeasible_factor
+        out.append(RankedRegion(region, pose, region.score * fit * clearance * opening, region.score, fit, clearance,
+                                opening, None if heights is None else float(heights[k]),
+                                tuple(int(s) for s in np.unique(slab_of[region.point_indices]))))
+    return tuple(sorted(out, key=lambda r: -r.score))
+
+
+def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFit, hand: HandProfile, *,
+                       contain: bool, support_plane: SupportPlane | None = None, up: ArrayLike | None = None,
+                       frame_id: str = "cloud", region_options: RegionOptions = RegionOptions(),
+                       slab_options: SlabOptions = SlabOptions(), pose_options: PoseOptions = PoseOptions(),
+                       scoring: ScoringOptions = ScoringOptions()) -> ConstrainedGrasps:
+    """Regions before the affordance constraint (dense regions, ranked by density) and after it
+    (objects to contain: dense candidates of the central band, split into sectors about the
+    vertical so each is reachable from one side; others: the dense regions; both ranked by the
+    combined score of :class:`ScoringOptions`)."""
+    vertical = vertical_axis(superquadric, support_normal=None if support_plane is None else support_plane.normal,
+                             up=up)
+    slab_of = slab_indices(candidates.points_m, vertical, n_slabs=slab_options.n_slabs)
+    every = tuple(range(slab_options.n_slabs))
+    dense = find_regions(candidates, options=region_options)
+    before = _ranked(dense, candidates, superquadric, hand, slab_of, every, support_plane, frame_id, pose_options,
+                     ScoringOptions(clearance_m=scoring.clearance_m, infeasible_factor=1.0))
+    before = tuple(sorted(before, key=lambda r: -r.density))
+    if not contain:
+        after = _ranked(dense, candidates, superquadric, hand, slab_of, every, support_plane, frame_id,
+                        pose_options, scoring)
+        return ConstrainedGrasps(before, after, vertical, slab_of, every, False,
+                                 "not to contain: dense regions, ranked by the combined score")
+    band = central_slabs(slab_options)
+    within = np.isin(slab_of, band)
+    sectors = sector_indices(candidates.points_m, superquadric.translation, vertical,
+                             sector_rad=slab_options.sector_rad)
+    regions = find_regions(candidates, options=region_options, within=within, groups=sectors)
+    reason = f"to contain: dense candidates of the central slabs {band[0]}-{band[-1]} of {slab_options.n_slabs}"
+    if not regions:  # no dense spot on the band: every band candidate may hold the hand
+        relaxed = RegionOptions(diameter_m=region_options.diameter_m, min_points=0,
+                                link_radius_m=region_options.link_radius_m)
+        regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
+        reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
+                  "so every candidate there was allowed")
+    after = _ranked(regions, candidates, superquadric, hand, slab_of, band, support_plane, frame_id, pose_options,
+                    scoring)
+    return ConstrainedGrasps(before, after, vertical, slab_of, band, True, reason)
+
+
+# -- the whole pipeline (thesis figure 5.1) --------------------------------------------------------
+PREDICTION_FORMAT = "affordgrasp-prediction"
+#: Version of the JSON written by :meth:`PredictionResult.to_dict` (``schemas/prediction.schema.json``).
+PREDICTION_VERSION = 1
+
+
+def _pipeline_preprocess() -> PreprocessOptions:
+    # A few thousand points describe one object for fitting and grasping; more only cost time.
+    return PreprocessOptions(max_points=4000)
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    """Settings of every stage; ``reasoner`` is the knowledge base's (``"bayes"`` or ``"tree"``)."""
+
+    preprocess: PreprocessOptions = field(default_factory=_pipeline_preprocess)
+    fit: FitOptions | None = None
+    candidates: CandidateOptions = field(default_factory=CandidateOptions)
+    regions: RegionOptions = field(default_factory=RegionOptions)
+    slabs: SlabOptions = field(default_factory=SlabOptions)
+    poses: PoseOptions = field(default_factory=PoseOptions)
+    scoring: ScoringOptions = field(default_factory=ScoringOptions)
+    perception: PerceptionOptions = field(default_factory=PerceptionOptions)
+    reasoner: str = "bayes"
+
+
+@dataclass(frozen=True, eq=False)
+class PredictionResult:
+    """Everything the pipeline found for one observation (see :meth:`to_dict` for the JSON)."""
+
+    name: str
+    frame_id: str
+    fitted: FittedCloud
+    candidates: GraspCandidates
+    observation: Observation
+    prediction: Prediction
+    grasps: ConstrainedGrasps
+    timings_s: Mapping[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready result following ``schemas/prediction.schema.json``."""
+        fitted = self.fitted.to_dict()
+        explanation = self.prediction.to_dict()["explanation"]
+        return {
+            "format": PREDICTION_FORMAT,
+            "version": PREDICTION_VERSION,
+            "name": self.name,
+            "frame_id": self.frame_id,
+            "points": fitted["points"],
+            "preprocessing": fitted["preprocessing"],
+            "support_plane": fitted["support_plane"],
+            "superquadric": fitted["superquadric"],
+            "fit": fitted["fit"],
+            "attributes": {
+                name: {"best": p.best, "probability": float(p.probabilities.max()), "source": p.source,
+                       "reason": p.reason,
+                       "probabilities": {e: float(v) for e, v in zip(p.entities, p.probabilities)}}
+                for name, p in self.observation.posteriors.items()},
+            "missing_attributes": list(self.prediction.missing),
+            "affordances": [{"name": a, "probability": float(p)} for a, p in self.prediction.affordances],
+            "holds": list(self.prediction.holds),
+            "reasoner": self.prediction.reasoner,
+            "explanation": explanation,
+            "grasps": {
+                "contain": self.grasps.contain,
+                "reason": self.grasps.reason,
+                "vertical": self.grasps.vertical.tolist(),
+                "band": list(self.grasps.band),
+                "candidates": len(self.candidates),
+                "before": [r.to_dict(k) for k, r in enumerate(self.grasps.before, start=1)],
+                "after": [r.to_dict(k) for k, r in enumerate(self.grasps.after, start=1)],
+            },
+            "timings_s": dict(self.timings_s),
+        }
+
+
+class Pipeline:
+    """One observation in, one result out: pre-processing, superquadric, attributes, affordances,
+    affordance-constrained grasp regions with hand poses.
+
+    Parameters
+    ----------
+    kb : KnowledgeBase
+        A fitted knowledge base (e.g. :func:`~affordgrasp.knowledge.store.load_kb`).
+    model : AttributeModel, optional
+        Trained attribute heads; without them only label-free sources and named rooms speak.
+    backbone : Backbone, optional
+        Image features; an :class:`~affordgrasp.perception.backbone.EfficientNetLite0` is made on
+        the first image when none is given.
+    hand : HandProfile or str
+        The end-effector (a profile or the name of a packaged one).
+    options : PipelineOptions
+    """
+
+    def __init__(self, kb: KnowledgeBase, *, model: AttributeModel | None = None, backbone: Backbone | None = None,
+                 hand: HandProfile | str = "icub", options: PipelineOptions = PipelineOptions()) -> None:
+        if not hasattr(kb, "tree_"):
+            raise InputError("expected a fitted knowledge base, got one that was never fitted")
+        if model is not None and model.schema.to_dict() != kb.schema.to_dict():
+            raise InputError(f"expected heads trained on the knowledge base's schema {kb.schema.name!r}, "
+                             f"got {model.schema.name!r}")
+        self.kb = kb
+        self.model = model
+        self.backbone = backbone
+        self.hand = hand if isinstance(hand, HandProfile) else load_hand(hand)
+        self.options = options
+
+    def _perceiver(self, needs_backbone: bool) -> AttributePerceiver:
+        if needs_backbone and self.backbone is None:
+            from affordgrasp.perception.backbone import EfficientNetLite0
+
+            self.backbone = EfficientNetLite0()
+        return AttributePerceiver(self.kb.schema, model=self.model, backbone=self.backbone,
+                                  options=self.options.perception)
+
+    def predict(self, points: ArrayLike, *, colors_rgb: ArrayLike | None = None, image: NDArray[np.uint8] | None = None,
+                scene: NDArray[np.uint8] | None = None, room: str | None = None, viewpoint: ArrayLike | None = None,
+                complete: bool = False, support_plane: SupportPlane | None = None, up: ArrayLike | None = None,
+                frame_id: str = "cloud", name: str = "", rng: np.random.Generator | None = None) -> PredictionResult:
+        """Run every stage on one object.
+
+        ``points`` (n, 3) in the unit ``options.preprocess.units`` says, in the frame named
+        ``frame_id`` (poses come out in it); ``image`` (h, w, 3) uint8 RGB crop of the object;
+        ``scene`` a scene image or ``room`` a room name; ``viewpoint`` the camera centre (default
+        the origin); ``up`` which way is up when no support plane is found.
+        """
+        rng = np.random.default_rng(0) if rng is None else rng
+        start = time.perf_counter()
+        perceiver = self._perceiver(image is not None or scene is not None)
+        fitted = fit_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,
+                           support_plane=support_plane, preprocess_options=self.options.preprocess,
+                           fit_options=self.options.fit, rng=rng)
+        timings = dict(fitted.timings_s)
+        clock = time.perf_counter()
+        observation = perceiver.perceive(image=image, superquadric=fitted.superquadric,
+                                         residual_m=fitted.superquadric.residual_m, scene=scene, room=room, name=name)
+        timings["perception"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        prediction = self.kb.predict(observation, reasoner=self.options.reasoner)
+        timings["reasoning"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        candidates = grasp_candidates(fitted.superquadric, fitted.points_m, options=self.options.candidates)
+        timings["candidates"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        scoring = self.options.scoring
+        contain = dict(prediction.affordances).get(scoring.contain_affordance, 0.0) >= scoring.contain_threshold
+        grasps = constrained_grasps(candidates, fitted.superquadric, self.hand, contain=contain,
+                                    support_plane=fitted.support_plane, up=up, frame_id=frame_id,
+                                    region_options=self.options.regions, slab_options=self.options.slabs,
+                                    pose_options=self.options.poses, scoring=scoring)
+        timings["regions"] = time.perf_counter() - clock
+        timings["total"] = time.perf_counter() - start
+        return PredictionResult(name, frame_id, fitted, candidates, observation, prediction, grasps,
+                                MappingProxyType(timings))

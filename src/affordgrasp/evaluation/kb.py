@@ -33,10 +33,10 @@ from numpy.typing import NDArray
 from affordgrasp.datasets.builtin import BuiltinDataset, BuiltinView
 from affordgrasp.datasets.labelled import LabelledImage
 from affordgrasp.errors import AffordGraspError, DatasetError
+from affordgrasp.geometry.fitting import SuperquadricFit
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
 from affordgrasp.knowledge.kb import REASONERS, KnowledgeBase
 from affordgrasp.knowledge.schema import Schema
-from affordgrasp.geometry.fitting import SuperquadricFit
 from affordgrasp.perception.fusion import fuse
 from affordgrasp.perception.heads import HeadOptions
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions

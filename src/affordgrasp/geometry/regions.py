@@ -100,25 +100,41 @@ def candidate_density(points_m: NDArray[np.float64], *, diameter_m: float) -> ND
 
 
 def find_regions(
-    candidates: GraspCandidates, *, options: RegionOptions = RegionOptions()
+    candidates: GraspCandidates,
+    *,
+    options: RegionOptions = RegionOptions(),
+    within: NDArray[np.bool_] | None = None,
+    groups: NDArray[np.int64] | None = None,
 ) -> tuple[GraspRegion, ...]:
     """Dense patches of grasp candidates, best score first.
 
-    Returns an empty tuple when no candidate passes the density rule. Ties in score are
-    broken by size, then by the lowest candidate index, so the order is deterministic.
+    ``within`` ((n,) bool) limits regions to some candidates (density is still counted over
+    all of them: it is a property of the surface); ``groups`` ((n,) int) lets only candidates
+    of the same group join one region (e.g. sectors about the object's axis). Returns an empty
+    tuple when no candidate passes the density rule. Ties in score are broken by size, then
+    by the lowest candidate index, so the order is deterministic.
     """
     points = candidates.points_m
+    for name, value in (("within", within), ("groups", groups)):
+        if value is not None and np.shape(value) != (len(points),):
+            raise InputError(f"expected {name} with one entry per candidate ({len(points)}), got shape {np.shape(value)}")
     radius = options.diameter_m / 2
     # One neighbour search serves both the density count and the links between candidates.
     pairs = _close_pairs(points, max(radius, options.link_radius_m))
     lengths = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
     density = np.bincount(pairs[lengths <= radius].ravel(), minlength=len(points)) + 1
     is_dense = density > options.min_points
+    if within is not None:
+        is_dense &= np.asarray(within, dtype=bool)
     dense = np.flatnonzero(is_dense)
     if dense.size == 0:
         return ()
 
-    links = pairs[(lengths <= options.link_radius_m) & is_dense[pairs].all(axis=1)]
+    linked = (lengths <= options.link_radius_m) & is_dense[pairs].all(axis=1)
+    if groups is not None:
+        groups = np.asarray(groups)
+        linked &= groups[pairs[:, 0]] == groups[pairs[:, 1]]
+    links = pairs[linked]
     position = np.cumsum(is_dense) - 1  # candidate index -> index among the dense ones
     graph = coo_matrix(
         (np.ones(len(links), dtype=np.int8), (position[links[:, 0]], position[links[:, 1]])),
