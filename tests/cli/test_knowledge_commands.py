@@ -9,7 +9,6 @@ import pytest
 from typer.testing import CliRunner
 
 from affordgrasp.cli import app
-from affordgrasp.datasets.builtin import build_builtin
 
 runner = CliRunner()
 
@@ -140,14 +139,6 @@ def test_errors_are_one_line_with_exit_code_3(evidence, args, message):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
     assert not evidence["kb"].with_name("x.ttl").exists()
-
-
-@pytest.fixture(scope="module")
-def small_builtin(tmp_path_factory):
-    root = tmp_path_factory.mktemp("builtin") / "set"
-    build_builtin(root, views=2, elevations_deg=(45.0,), objects=["mug", "soccer_ball", "jenga_block", "lemon", "domino"],
-                  seed=0)
-    return root
 
 
 def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
