@@ -152,7 +152,9 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
     assert set(summary["heads"]) == {"shape", "texture", "category", "environment"}
     assert model.is_file() and any(cache.iterdir())
 
-    result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache), "--json"])
+    out = tmp_path / "results"
+    result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache), "--out", str(out),
+                                 "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["test_views"] == 4 and report["objects"] == {"train": 3, "test": 2}
@@ -160,7 +162,13 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
     assert conditions == {(c, r) for c in ("none", "head", "room") for r in ("bayes", "tree")}
     assert all(0.0 <= r["top1"] <= r["top3"] <= 1.0 for r in report["affordance"])
     assert set(report["attribute_accuracy"]["shape"]) >= {"head", "superquadric", "fused"}
-    result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache)])
+    for name in ("table_4_2_attributes.md", "table_4_2_attributes.csv", "figure_4_8_confusion.png",
+                 "figure_4_7_posteriors.png", "figure_4_9_affordance_posteriors.png",
+                 "figure_4_10_parallel_coordinates.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 100
+    assert "| shape |" in (out / "table_4_2_attributes.md").read_text()
+    result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache),
+                                 "--out", str(out)])
     assert result.exit_code == 0 and "room named" in result.stdout
 
 

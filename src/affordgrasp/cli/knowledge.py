@@ -254,6 +254,8 @@ def kb_query(
 def evaluate_kb_command(
     data: Path = typer.Option(Path(DEFAULT_DIR), "--data", file_okay=False, help="Built-in data set folder (built when absent)."),
     cache: Path = typer.Option(DEFAULT_CACHE, "--cache", file_okay=False, help="Feature cache folder."),
+    out: Path = typer.Option(Path("evaluation-results") / "kb", "--out", file_okay=False,
+                             help="Folder for the tables (Markdown, CSV) and figures (PNG)."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
@@ -266,6 +268,7 @@ def evaluate_kb_command(
         evaluate_kb,
         superquadric_fits,
     )
+    from affordgrasp.evaluation.outputs import write_kb_outputs
     from affordgrasp.perception.backbone import CachedBackbone, EfficientNetLite0, FeatureCache
     from affordgrasp.perception.training import extract_features
 
@@ -281,8 +284,9 @@ def evaluate_kb_command(
                                                progress=lambda d, t: update("extracting features", d, t))
             fits = superquadric_fits(dataset, seed=seed, progress=update)
             result = evaluate_kb(schema, dataset, images, features, probs, fits, progress=update)
+        written = write_kb_outputs(result, out)
     if json_output:
-        print_json(result.to_dict())
+        print_json({**result.to_dict(), "files": {k: str(v) for k, v in written.items()}})
         return
     table = Table(title=Text(f"attribute accuracy on {result.n_test_views} views of {result.n_test_objects} "
                              f"held-out objects ({result.n_train_objects} for training)"))
@@ -302,3 +306,4 @@ def evaluate_kb_command(
         table.add_row(labels[score.condition], score.reasoner, f"{100 * score.top1:.1f} %", f"{100 * score.top3:.1f} %",
                       str(score.n), f"{100 * thesis:.2f} %")
     console.print(table)
+    console.print(f"tables and figures written to {out}", markup=False)

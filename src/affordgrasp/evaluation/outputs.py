@@ -1,0 +1,36 @@
+"""The files ``affordgrasp evaluate`` writes: tables as Markdown and CSV, figures as PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from affordgrasp.evaluation.figures import (
+    affordance_boxplots,
+    confusion_matrices,
+    parallel_coordinates,
+    posterior_boxplots,
+)
+from affordgrasp.evaluation.kb import KBEvaluation
+from affordgrasp.evaluation.tables import affordance_table, attribute_table, to_markdown, write_csv
+from affordgrasp.io.files import atomic_write
+
+__all__ = ["write_kb_outputs"]
+
+
+def write_kb_outputs(evaluation: KBEvaluation, out_dir: str | Path) -> dict[str, Path]:
+    """Table 4.2 and the figure 4.8 numbers (``.md`` + ``.csv``), figures 4.7-4.10 (``.png``)
+    into ``out_dir`` (created); returns name -> path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    for name, table in (("table_4_2_attributes", attribute_table(evaluation)),
+                        ("figure_4_8_affordances", affordance_table(evaluation))):
+        markdown = (to_markdown(table) + "\n").encode("utf-8")
+        atomic_write(out / f"{name}.md", lambda stream, data=markdown: stream.write(data))
+        written[f"{name}.md"] = out / f"{name}.md"
+        written[f"{name}.csv"] = write_csv(table, out / f"{name}.csv")
+    for name, draw in (("figure_4_7_posteriors", posterior_boxplots), ("figure_4_8_confusion", confusion_matrices),
+                       ("figure_4_9_affordance_posteriors", affordance_boxplots),
+                       ("figure_4_10_parallel_coordinates", parallel_coordinates)):
+        written[f"{name}.png"] = draw(evaluation, out / f"{name}.png")
+    return written

@@ -1,0 +1,120 @@
+"""The tables of the knowledge-base experiment, beside the Ardón 2018 thesis's figures.
+
+:func:`attribute_table` is thesis table 4.2 (accuracy of each attribute, per source);
+:func:`affordance_table` the numbers of thesis figure 4.8 (affordance accuracy without and
+with the environment). A :class:`Table` holds formatted text cells, so its Markdown
+(:func:`to_markdown`) and CSV (:func:`write_csv`) forms say the same thing.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from affordgrasp.errors import InputError
+from affordgrasp.evaluation.kb import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
+from affordgrasp.io.files import atomic_write
+
+__all__ = ["MISSING", "SOURCE_ORDER", "Table", "affordance_table", "attribute_table", "format_percent",
+           "to_markdown", "write_csv"]
+
+#: Cell text where a table has no number.
+MISSING = "-"
+#: Column order of the attribute sources; sources not listed follow in name order.
+SOURCE_ORDER = ("head", "superquadric", "imagenet", "fused")
+# Cells right-aligned in Markdown: numbers, percentages, or missing.
+_NUMERIC = re.compile(r"^(-?\d+(\.\d+)?( %)?|-)$")
+
+
+@dataclass(frozen=True)
+class Table:
+    """A captioned table of text cells.
+
+    Attributes
+    ----------
+    title : str
+    columns : tuple of str
+    rows : tuple of tuple of str
+        One cell per column each.
+    """
+
+    title: str
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+
+    def __post_init__(self) -> None:
+        columns = tuple(str(c) for c in self.columns)
+        rows = tuple(tuple(str(cell) for cell in row) for row in self.rows)
+        bad = [k for k, row in enumerate(rows) if len(row) != len(columns)]
+        if bad:
+            raise InputError(f"expected {len(columns)} cells per row of {self.title!r}, got "
+                             f"{len(rows[bad[0]])} in row {bad[0]}")
+        object.__setattr__(self, "columns", columns)
+        object.__setattr__(self, "rows", rows)
+
+
+def format_percent(value: float | None) -> str:
+    """A fraction as a percentage with one decimal: 0.8283 -> ``"82.8 %"``; None -> ``"-"``."""
+    return MISSING if value is None else f"{100.0 * value:.1f} %"
+
+
+def _escape(cell: str) -> str:
+    return cell.replace("|", "\\|").replace("\n", " ")
+
+
+def to_markdown(table: Table) -> str:
+    """The table as GitHub Markdown: the title in bold, then the table; columns whose cells
+    are all numbers are right-aligned. Ends with a newline."""
+    align = ["---:" if table.rows and all(_NUMERIC.match(row[j]) for row in table.rows) else ":---"
+             for j in range(len(table.columns))]
+    lines = [f"**{_escape(table.title)}**", "",
+             "| " + " | ".join(_escape(c) for c in table.columns) + " |",
+             "|" + "|".join(align) + "|"]
+    lines += ["| " + " | ".join(_escape(cell) for cell in row) + " |" for row in table.rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(table: Table, path: str | os.PathLike[str]) -> Path:
+    """The header and rows as UTF-8 CSV (the title is not written), atomically; returns the path."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(table.columns)
+    writer.writerows(table.rows)
+    data = buffer.getvalue().encode("utf-8")
+    target = Path(path)
+    atomic_write(target, lambda stream: stream.write(data))
+    return target
+
+
+def _ordered(names: Sequence[str], order: Sequence[str]) -> list[str]:
+    return [n for n in order if n in names] + sorted(set(names) - set(order))
+
+
+def attribute_table(evaluation: KBEvaluation) -> Table:
+    """Thesis table 4.2: per attribute, each source's accuracy on the held-out views and the
+    thesis's accuracy of its classifier."""
+    accuracy = evaluation.attribute_accuracy
+    sources = _ordered({s for by in accuracy.values() for s in by}, SOURCE_ORDER)
+    attributes = _ordered(list(accuracy), evaluation.schema.attribute_names)
+    rows = tuple((name, *(format_percent(accuracy[name].get(s)) for s in sources),
+                  format_percent(THESIS_ATTRIBUTE_ACCURACY.get(name))) for name in attributes)
+    return Table(f"Attribute accuracy on {evaluation.n_test_views} held-out views of "
+                 f"{evaluation.n_test_objects} objects (Ardón 2018, table 4.2)",
+                 ("attribute", *sources, "thesis"), rows)
+
+
+def affordance_table(evaluation: KBEvaluation) -> Table:
+    """The numbers of thesis figure 4.8: per environment condition and reasoner, top-1 and
+    top-3 affordance accuracy, the number of views, and the thesis's top-1 without (``none``)
+    or with the environment (any other condition)."""
+    rows = tuple((s.condition, s.reasoner, format_percent(s.top1), format_percent(s.top3), str(s.n),
+                  format_percent(THESIS_AFFORDANCE_ACCURACY["none" if s.condition == "none" else "with"]))
+                 for s in evaluation.affordance)
+    return Table(f"Affordance accuracy on {evaluation.n_test_views} held-out views of "
+                 f"{evaluation.n_test_objects} objects (Ardón 2018, figure 4.8)",
+                 ("environment", "reasoner", "top-1", "top-3", "n", "thesis top-1"), rows)
