@@ -376,7 +376,7 @@ PREDICTION_VERSION = 1
 
 def _pipeline_preprocess() -> PreprocessOptions:
     # A few thousand points describe one object for fitting and grasping; more only cost time.
-    return PreprocessOptions(max_points=4000)
+    return PreprocessOptions(max_points=4000, ransac_score_points=2000)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,286 @@
+"""Figures of one object: an interactive 3-D view (plotly) and static PNGs (matplotlib).
+
+The 3-D view shows, in the cloud frame and in metres with equal axis scales: the point
+cloud, the fitted superquadric, the grasp candidates, the grasp regions ranked by geometry
+alone ("before" affordance reasoning, hidden until its legend entry is clicked) and after
+it, one marker per hand pose (the palm centre) with an arrow along the approach, and the
+posed hand of the best regions.
+
+The PNGs are drawn on a matplotlib ``Figure`` with the Agg canvas, without pyplot, so the
+caller's matplotlib backend is never changed.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import plotly.graph_objects as go
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from affordgrasp.errors import InputError
+from affordgrasp.io.files import atomic_write
+from affordgrasp.report.model import Mesh, ReportObject, ReportRegion
+
+__all__ = ["FigureOptions", "bar_png", "object_figure", "object_png"]
+
+# Regions after affordance reasoning in strong colours, before it in pale ones.
+_AFTER_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+_BEFORE_COLOURS = ("#f2a7a7", "#a9c7ec", "#b4e0a8", "#d2bfe8", "#fdd0a2", "#d8c0b6", "#f3c3e3", "#a6e3eb")
+_CLOUD_COLOUR = "#7f7f7f"
+_CANDIDATE_COLOUR = "#b0b0b0"
+_SUPERQUADRIC_COLOUR = "#5b8fd6"
+_HAND_COLOUR = "#e0a030"
+_GROUPS = (("before", "regions before affordances", _BEFORE_COLOURS, "legendonly"),
+           ("after", "regions after affordances", _AFTER_COLOURS, True))
+
+
+@dataclass(frozen=True)
+class FigureOptions:
+    """Sizes of the figures.
+
+    Attributes
+    ----------
+    max_cloud_points, max_candidates, max_region_points
+        At most this many points of the cloud, of the candidates and of each region are
+        drawn, taken with a fixed stride (keeps the page small and deterministic).
+    cloud_marker_px, candidate_marker_px, region_marker_px, pose_marker_px
+        Marker diameters in the 3-D view, pixels.
+    arrow_line_px
+        Width of an approach arrow's shaft, pixels.
+    arrow_fraction
+        Length of an approach arrow, as a fraction of the cloud's bounding-box diagonal.
+    arrow_head_fraction
+        Length of the arrow head, as a fraction of the arrow.
+    n_hands
+        Hand meshes are drawn for this many best regions after affordance reasoning.
+    superquadric_opacity, hand_opacity
+        Opacity of the translucent meshes, in ``(0, 1]``.
+    view_height_px
+        Height of the 3-D view, pixels.
+    png_size_in
+        ``(width, height)`` of the object PNG, inches.
+
+    bar_width_in, bar_row_in
+        Width of a bar chart, and height per bar, inches.
+    png_dpi
+        Resolution of the PNGs, dots per inch.
+    """
+
+    max_cloud_points: int = 4000
+    max_candidates: int = 1500
+    max_region_points: int = 500
+    cloud_marker_px: float = 1.5
+    candidate_marker_px: float = 1.0
+    region_marker_px: float = 3.0
+    pose_marker_px: float = 5.0
+    arrow_line_px: float = 4.0
+    arrow_fraction: float = 0.15
+    arrow_head_fraction: float = 0.3
+    n_hands: int = 3
+    superquadric_opacity: float = 0.25
+    hand_opacity: float = 0.35
+    view_height_px: int = 560
+    png_size_in: tuple[float, float] = (10.0, 4.5)
+    bar_width_in: float = 7.0
+    bar_row_in: float = 0.4
+    png_dpi: int = 110
+
+    def __post_init__(self) -> None:
+        for name in ("max_cloud_points", "max_candidates", "max_region_points", "view_height_px", "png_dpi"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise InputError(f"expected {name} as a positive integer, got {value!r}")
+        if not (isinstance(self.n_hands, int) and self.n_hands >= 0):
+            raise InputError(f"expected n_hands as a non-negative integer, got {self.n_hands!r}")
+        for name in ("superquadric_opacity", "hand_opacity", "arrow_head_fraction"):
+            if not 0 < getattr(self, name) <= 1:
+                raise InputError(f"expected {name} in (0, 1], got {getattr(self, name)!r}")
+        for name in ("cloud_marker_px", "candidate_marker_px", "region_marker_px", "pose_marker_px",
+                     "arrow_line_px", "arrow_fraction", "bar_width_in", "bar_row_in"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"expected {name} > 0, got {getattr(self, name)!r}")
+        if len(self.png_size_in) != 2 or min(self.png_size_in) <= 0:
+            raise InputError(f"expected png_size_in as two positive inches, got {self.png_size_in!r}")
+
+
+# ---------------------------------------------------------------------------- 3-D view
+def object_figure(obj: ReportObject, options: FigureOptions = FigureOptions()) -> go.Figure:
+    """The interactive 3-D view of one object.
+
+    Text from the object (its name and frame) is escaped, since plotly reads tags in labels.
+    Legend groups ``"before"`` and ``"after"`` hold the regions, their poses and (for
+    ``"after"``) the hands; a click on a legend entry shows or hides its whole group.
+    """
+    figure = go.Figure()
+    points_m = _strided(obj.points_m, options.max_cloud_points)
+    cloud_colour: str | list[str] = _CLOUD_COLOUR
+    if obj.colors_rgb is not None:
+        cloud_colour = [f"rgb({r},{g},{b})" for r, g, b in _strided(obj.colors_rgb, options.max_cloud_points)]
+    figure.add_trace(_scatter(points_m, name=f"cloud ({len(obj.points_m)} points)", colour=cloud_colour,
+                              size_px=options.cloud_marker_px, hoverinfo="skip"))
+    if obj.superquadric_mesh is not None:
+        figure.add_trace(_mesh(obj.superquadric_mesh, name="superquadric", colour=_SUPERQUADRIC_COLOUR,
+                               opacity=options.superquadric_opacity))
+    if len(obj.candidates_m):
+        figure.add_trace(_scatter(_strided(obj.candidates_m, options.max_candidates),
+                                  name=f"candidates ({len(obj.candidates_m)})", colour=_CANDIDATE_COLOUR,
+                                  size_px=options.candidate_marker_px, hoverinfo="skip"))
+    arrow_m = options.arrow_fraction * float(np.linalg.norm(np.ptp(obj.points_m, axis=0)))
+    for (group, title, colours, visible), regions in zip(_GROUPS, (obj.regions_before, obj.regions_after), strict=True):
+        for index, region in enumerate(regions):
+            colour = colours[index % len(colours)]
+            for trace in _region_traces(region, group, colour, arrow_m, options):
+                trace.update(legendgroup=group, legendgrouptitle_text=title, visible=visible)
+                figure.add_trace(trace)
+    for region in sorted(obj.regions_after, key=lambda region: region.rank)[:options.n_hands]:
+        if region.hand_mesh is not None:
+            hand = _mesh(region.hand_mesh, name=f"hand #{region.rank}", colour=_HAND_COLOUR,
+                         opacity=options.hand_opacity)
+            hand.update(legendgroup="after", legendgrouptitle_text=_GROUPS[1][1])
+            figure.add_trace(hand)
+    axis = {"showspikes": False}
+    figure.update_layout(
+        template="plotly_white",
+        title={"text": f"{_plotly_text(obj.name)} <sup>(frame {_plotly_text(obj.frame_id)}, metres)</sup>"},
+        height=options.view_height_px,
+        margin={"l": 0, "r": 0, "t": 40, "b": 0},
+        legend={"groupclick": "togglegroup", "itemsizing": "constant"},
+        scene={"aspectmode": "data",
+               "xaxis": {"title": {"text": "x (m)"}, **axis},
+               "yaxis": {"title": {"text": "y (m)"}, **axis},
+               "zaxis": {"title": {"text": "z (m)"}, **axis}},
+    )
+    return figure
+
+
+def _region_traces(region: ReportRegion, group: str, colour: str, arrow_m: float,
+                   options: FigureOptions) -> list[go.BaseTraceType]:
+    """The region's candidates, and its pose: a palm marker with an approach arrow."""
+    label = (f"{group} #{region.rank}<br>score {region.score:.3f}<br>width {region.width_m * 1000:.1f} mm"
+             f"<br>{'feasible' if region.feasible else 'not feasible'}")
+    points = _scatter(_strided(region.points_m, options.max_region_points), name=f"{group} #{region.rank}",
+                      colour=colour, size_px=options.region_marker_px, hoverinfo=None)
+    points.update(hovertemplate=f"{label}<extra></extra>")
+    approach = Rotation.from_quat(region.quaternion_xyzw).as_matrix()[:, 2]
+    tip_m = region.position_m + arrow_m * approach
+    shaft = np.vstack([region.position_m, tip_m])
+    pose = go.Scatter3d(x=shaft[:, 0], y=shaft[:, 1], z=shaft[:, 2], mode="lines+markers", showlegend=False,
+                        name=f"pose #{region.rank}", line={"color": colour, "width": options.arrow_line_px},
+                        marker={"size": [options.pose_marker_px, 0], "color": colour, "symbol": "diamond"},
+                        hovertemplate=f"{label}<br>palm<extra></extra>")
+    head = options.arrow_head_fraction * arrow_m * approach
+    cone = go.Cone(x=[tip_m[0]], y=[tip_m[1]], z=[tip_m[2]], u=[head[0]], v=[head[1]], w=[head[2]],
+                   anchor="tip", sizemode="raw", sizeref=1.0, showscale=False, showlegend=False,
+                   colorscale=[[0.0, colour], [1.0, colour]], hoverinfo="skip", name=f"approach #{region.rank}")
+    return [points, pose, cone]
+
+
+def _scatter(points_m: NDArray[np.float64], *, name: str, colour: str | list[str], size_px: float,
+             hoverinfo: str | None) -> go.Scatter3d:
+    x, y, z = _wire(points_m)
+    return go.Scatter3d(x=x, y=y, z=z, mode="markers", name=name,
+                        marker={"size": size_px, "color": colour, "line": {"width": 0}}, hoverinfo=hoverinfo)
+
+
+def _mesh(mesh: Mesh, *, name: str, colour: str, opacity: float) -> go.Mesh3d:
+    x, y, z = _wire(mesh.vertices_m)
+    i, j, k = mesh.faces.T
+    return go.Mesh3d(x=x, y=y, z=z, i=i, j=j, k=k, name=name, color=colour, opacity=opacity, showlegend=True,
+                     hoverinfo="name")
+
+
+def _wire(points_m: NDArray[np.float64]) -> NDArray[np.float32]:
+    """x, y, z rows as float32: plotly sends arrays as binary, and a float32 is a tenth of a
+    micrometre at a metre from the origin, at half the page size of a float64."""
+    return points_m.T.astype(np.float32)
+
+
+def _plotly_text(text: str) -> str:
+    # plotly reads tags in labels and decodes &lt; &gt; &amp;, but not &quot;.
+    return html.escape(text, quote=False)
+
+
+def _strided(array: np.ndarray, limit: int) -> np.ndarray:
+    """Every k-th row, with the smallest k that keeps at most ``limit`` rows."""
+    return array[::max(1, -(-len(array) // limit))]
+
+
+# ---------------------------------------------------------------------------- PNGs
+def object_png(obj: ReportObject, path: Path, options: FigureOptions = FigureOptions()) -> None:
+    """Write a static PNG: the cloud with the regions after affordance reasoning, beside the RGB crop.
+
+    Each region's candidates are drawn in its colour (the same as in :func:`object_figure`)
+    and its centroid as a black cross labelled with its rank.
+    """
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=options.png_size_in, dpi=options.png_dpi, layout="constrained")
+    axes = figure.add_subplot(1, 2, 1, projection="3d")
+    cloud = _strided(obj.points_m, options.max_cloud_points)
+    colours = _CLOUD_COLOUR if obj.colors_rgb is None else _strided(obj.colors_rgb, options.max_cloud_points) / 255
+    axes.scatter(*cloud.T, s=1, c=colours, depthshade=False, label="cloud")
+    for index, region in enumerate(obj.regions_after):
+        colour = _AFTER_COLOURS[index % len(_AFTER_COLOURS)]
+        axes.scatter(*_strided(region.points_m, options.max_region_points).T, s=4, c=colour, depthshade=False,
+                     label=f"#{region.rank} score {region.score:.2f}")
+        axes.scatter(*region.centroid_m, s=40, c="black", marker="x", depthshade=False)
+        axes.text(*region.centroid_m, f" {region.rank}", color="black")
+    axes.set_aspect("equal")
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("y (m)")
+    axes.set_zlabel("z (m)")
+    axes.tick_params(labelsize=7)
+    if obj.regions_after:
+        axes.legend(loc="upper left", fontsize=7, markerscale=3)
+    image = figure.add_subplot(1, 2, 2)
+    if obj.rgb is None:
+        image.text(0.5, 0.5, "no image", ha="center", va="center")
+    else:
+        image.imshow(obj.rgb)
+    image.set_axis_off()
+    figure.suptitle(_plain(f"{obj.name} (frame {obj.frame_id})"))
+    _save(figure, path, options.png_dpi)
+
+
+def bar_png(title: str, labels: Sequence[str], values: Sequence[float], path: Path,
+            options: FigureOptions = FigureOptions()) -> None:
+    """Write a horizontal bar chart of ``values`` (e.g. accuracies), one labelled bar each, top to bottom."""
+    from matplotlib.figure import Figure
+
+    labels = [str(label) for label in labels]
+    numbers = np.asarray(values, dtype=np.float64)
+    if numbers.shape != (len(labels),) or not labels or not np.all(np.isfinite(numbers)):
+        raise InputError(f"expected one finite value per label for chart {title!r}, "
+                         f"got {len(labels)} labels and values {np.asarray(values).tolist()}")
+    height_in = options.bar_row_in * (len(labels) + 2)
+    figure = Figure(figsize=(options.bar_width_in, height_in), dpi=options.png_dpi, layout="constrained")
+    axes = figure.add_subplot()
+    rows = np.arange(len(labels))
+    bars = axes.barh(rows, numbers, color=_AFTER_COLOURS[1])
+    axes.bar_label(bars, labels=[f"{value:.3g}" for value in numbers], padding=3, fontsize=8)
+    axes.set_yticks(rows, labels=[_plain(label) for label in labels])
+    axes.invert_yaxis()
+    axes.margins(x=0.15)
+    axes.set_title(_plain(title))
+    _save(figure, path, options.png_dpi)
+
+
+def _plain(text: str) -> str:
+    # matplotlib reads text between dollar signs as mathtext.
+    return text.replace("$", r"\$")
+
+
+def _save(figure, path: Path, dpi: int) -> None:  # figure: matplotlib.figure.Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(figure)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    data = buffer.getvalue()
+    atomic_write(Path(path), lambda stream: stream.write(data))
