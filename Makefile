@@ -5,7 +5,18 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean browser
+
+# The report test opens the demo page in Debian's Chromium (headless). Installed when missing and
+# running as root (CI, a fresh machine); otherwise that one test is skipped with its reason.
+browser:
+	@if ! command -v chromium >/dev/null 2>&1; then \
+		if [ "$$(id -u)" = 0 ]; then \
+			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+		else \
+			echo "chromium not installed and not root: the browser test will be skipped"; \
+		fi; \
+	fi
 
 # robosuite is installed for its object meshes only, without its simulator dependencies.
 $(STAMP): pyproject.toml
@@ -17,11 +28,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/affordgrasp demo
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/fit.py
+	$(BIN)/python benchmarks/predict.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info

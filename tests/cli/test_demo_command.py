@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from affordgrasp.cli import app
+from affordgrasp.report.browser import check_report, find_chromium
 
 runner = CliRunner()
 
@@ -27,6 +29,11 @@ def test_demo_trains_predicts_and_writes_the_report(small_builtin, tmp_path):
     again = runner.invoke(app, args)  # models reused, summary printed
     assert again.exit_code == 0, again.output
     assert "models reused" in again.stdout and "report:" in again.stdout
+    if find_chromium() is None:
+        pytest.skip("Debian's chromium is not installed (make test installs it when run as root)")
+    check = check_report(index)
+    assert check.console_errors == ()
+    assert check.rendered_views == 2  # one 3-D view per held-out object at 45 degrees
 
 
 def test_demo_reports_a_broken_data_folder(tmp_path):
