@@ -59,6 +59,7 @@ class DemoObject:
     name: str
     view: str
     elevation_deg: float
+    shape: str
     truth: tuple[str, ...]
     best_with_room: str
     best_without_room: str
@@ -183,7 +184,8 @@ def run_demo(dataset: BuiltinDataset, out_dir: Path, *, models_dir: Path, cache_
         meant = "to_contain" in view.annotation.affordances
         in_band = None if top is None or not meant else set(top.slabs) <= central
 
-        outcomes.append(DemoObject(view.object_name, view.rgb_path.name, view.elevation_deg, view.annotation.affordances,
+        outcomes.append(DemoObject(view.object_name, view.rgb_path.name, view.elevation_deg, view.annotation.shape,
+                                   view.annotation.affordances,
                                    with_room.prediction.best, without.prediction.best, with_room.grasps.contain,
                                    () if top is None else top.slabs, in_band, dict(with_room.timings_s)))
         if view.elevation_deg == REPORT_ELEVATION_DEG:
@@ -213,4 +215,21 @@ def _tables(summary: DemoSummary) -> list[ReportTable]:
                  for o in summary.objects)
     per_view = ReportTable("Per view", ("object", "elevation deg", "annotated", "best (room named)", "best (no room)",
                                         "contain", "top slabs", "in band", "ms"), rows)
-    return [accuracy, per_view]
+    return [accuracy, _same_shape(summary), per_view]
+
+
+def _same_shape(summary: DemoSummary) -> ReportTable:
+    """Thesis 5.3: objects of one shape with different affordances, and where each is held."""
+    by_shape: dict[str, list[DemoObject]] = {}
+    for o in summary.objects:
+        if o.elevation_deg == REPORT_ELEVATION_DEG:
+            by_shape.setdefault(o.shape, []).append(o)
+    rows = []
+    for shape, objects in sorted(by_shape.items()):
+        if len({o.truth[0] for o in objects}) < 2:
+            continue
+        for o in objects:
+            rows.append((shape, o.name, ", ".join(o.truth), o.best_with_room,
+                         "-" if not o.top_slabs else f"{min(o.top_slabs)}-{max(o.top_slabs)}"))
+    return ReportTable("Same shape, different affordance (thesis 5.3; 45 degree views)",
+                       ("annotated shape", "object", "annotated", "best (room named)", "top region slabs"), tuple(rows))

@@ -167,6 +167,8 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
                  "figure_4_10_parallel_coordinates.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 100
     assert "| shape |" in (out / "table_4_2_attributes.md").read_text()
+    zero_shot = (out / "table_5_2_zero_shot.md").read_text()
+    assert "| lemon |" in zero_shot and "| domino |" in zero_shot and "81.3 %" in zero_shot
     result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache),
                                  "--out", str(out)])
     assert result.exit_code == 0 and "room named" in result.stdout

@@ -11,20 +11,22 @@ from affordgrasp.evaluation.figures import (
     posterior_boxplots,
 )
 from affordgrasp.evaluation.kb import KBEvaluation
-from affordgrasp.evaluation.tables import affordance_table, attribute_table, to_markdown, write_csv
+from affordgrasp.evaluation.tables import affordance_table, attribute_table, to_markdown, write_csv, zero_shot_table
 from affordgrasp.io.files import atomic_write
 
 __all__ = ["write_kb_outputs"]
 
 
 def write_kb_outputs(evaluation: KBEvaluation, out_dir: str | Path) -> dict[str, Path]:
-    """Table 4.2 and the figure 4.8 numbers (``.md`` + ``.csv``), figures 4.7-4.10 (``.png``)
+    """Table 4.2, the figure 4.8 numbers and the 5.2 zero-shot table (``.md`` + ``.csv``),
+    figures 4.7-4.10 (``.png``)
     into ``out_dir`` (created); returns name -> path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     for name, table in (("table_4_2_attributes", attribute_table(evaluation)),
-                        ("figure_4_8_affordances", affordance_table(evaluation))):
+                        ("figure_4_8_affordances", affordance_table(evaluation)),
+                        ("table_5_2_zero_shot", zero_shot_table(evaluation))):
         markdown = (to_markdown(table) + "\n").encode("utf-8")
         atomic_write(out / f"{name}.md", lambda stream, data=markdown: stream.write(data))
         written[f"{name}.md"] = out / f"{name}.md"

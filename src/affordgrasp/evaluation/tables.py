@@ -20,8 +20,8 @@ from affordgrasp.errors import InputError
 from affordgrasp.evaluation.kb import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
 from affordgrasp.io.files import atomic_write
 
-__all__ = ["MISSING", "SOURCE_ORDER", "Table", "affordance_table", "attribute_table", "format_percent",
-           "to_markdown", "write_csv"]
+__all__ = ["MISSING", "SOURCE_ORDER", "THESIS_ZERO_SHOT_ACCURACY", "Table", "affordance_table", "attribute_table",
+           "format_percent", "to_markdown", "write_csv", "zero_shot_table"]
 
 #: Cell text where a table has no number.
 MISSING = "-"
@@ -118,3 +118,27 @@ def affordance_table(evaluation: KBEvaluation) -> Table:
     return Table(f"Affordance accuracy on {evaluation.n_test_views} held-out views of "
                  f"{evaluation.n_test_objects} objects (Ardón 2018, figure 4.8)",
                  ("environment", "reasoner", "top-1", "top-3", "n", "thesis top-1"), rows)
+
+
+#: Thesis 5.2: affordance accuracy on familiar objects absent from training.
+THESIS_ZERO_SHOT_ACCURACY = 0.813
+
+
+def zero_shot_table(evaluation: KBEvaluation, *, condition: str = "room", reasoner: str = "bayes") -> Table:
+    """Thesis 5.2: every held-out object is one the heads and the knowledge base never saw;
+    per object, its views' top-1 affordance accuracy and most frequent best affordance."""
+    by_object: dict[str, list[tuple[str, bool]]] = {}
+    for view in evaluation.views:
+        best = view.ranked[(condition, reasoner)][0][0]
+        by_object.setdefault(view.object_name, []).append((best, best in view.truth["affordances"]))
+    rows = []
+    for name, outcomes in sorted(by_object.items()):
+        bests = [b for b, _ in outcomes]
+        truth = next(v.truth["affordances"] for v in evaluation.views if v.object_name == name)
+        rows.append((name, ", ".join(truth), max(set(bests), key=bests.count),
+                     format_percent(sum(hit for _, hit in outcomes) / len(outcomes)), str(len(outcomes))))
+    hits = [hit for outcomes in by_object.values() for _, hit in outcomes]
+    rows.append(("all", "", "", format_percent(sum(hits) / max(len(hits), 1)), str(len(hits))))
+    rows.append(("thesis (familiar objects)", "", "", format_percent(THESIS_ZERO_SHOT_ACCURACY), MISSING))
+    return Table(f"Affordances of objects never seen in training (Ardón 2018, 5.2; environment {condition}, "
+                 f"{reasoner})", ("object", "annotated", "most frequent best", "top-1", "views"), tuple(rows))
