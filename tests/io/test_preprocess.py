@@ -242,6 +242,23 @@ def test_steps_are_reported_in_order_with_consistent_counts():
         result.points_m[0, 0] = 0.0
 
 
+def test_presampling_thins_large_clouds_before_the_plane_step():
+    scene = object_on_table(np.random.default_rng(9), density_per_m2=150_000.0)
+    n = len(scene.points_m)
+    options = PreprocessOptions(max_points=1000, presample_points=n // 4)
+    result = preprocess(scene.points_m, options=options, rng=np.random.default_rng(0))
+    names = [s.name for s in result.steps]
+    assert names == ["finite", "units", "presample", "support_plane", "outliers", "voxel"]
+    presample = result.steps[2]
+    assert presample.points_in == n and presample.points_out <= n // 4
+    assert result.steps[3].points_in == presample.points_out
+    assert result.support_plane is not None and len(result.points_m) <= 1000
+    plain = preprocess(scene.points_m, options=PreprocessOptions(max_points=1000), rng=np.random.default_rng(0))
+    assert np.degrees(np.arccos(abs(result.support_plane.normal @ plain.support_plane.normal))) < 2.0
+    small = preprocess(scene.points_m, options=PreprocessOptions(presample_points=10 * n), rng=np.random.default_rng(0))
+    assert "presample" not in [s.name for s in small.steps]  # within the presample budget: no step
+
+
 def test_hundred_thousand_points_keep_the_budget():
     scene = object_on_table(np.random.default_rng(0), density_per_m2=265_000.0)
     assert len(scene.points_m) >= 100_000
@@ -318,6 +335,7 @@ def test_bad_companions_and_options():
         ({"ransac_iterations": 0}, "expected ransac_iterations as an integer >= 1, got 0"),
         ({"outlier_neighbours": 2.5}, "expected outlier_neighbours as an integer >= 1, got 2.5"),
         ({"max_points": 5}, r"expected max_points as None or an integer >= min_points \(10\), got 5"),
+        ({"presample_points": 3}, r"expected presample_points as None or an integer >= min_points \(10\), got 3"),
         ({"min_extent_m": 2.0, "max_extent_m": 1.0}, "expected 0 < min_extent_m < max_extent_m"),
         ({"extent_quantile": 0.5}, r"expected extent_quantile in \[0.0, 0.5\)"),
     ],

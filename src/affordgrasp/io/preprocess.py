@@ -3,7 +3,9 @@
 :func:`preprocess` runs, in order, and reports each step in :attr:`Preprocessed.steps`:
 
 1. ``finite`` — drop points with a NaN or infinite coordinate.
-2. ``units`` — scale to metres. ``units="auto"`` measures the cloud's extent, the largest
+2. ``units`` — scale to metres (then, only with ``presample_points`` set and exceeded, a
+   ``presample`` step: voxel downsampling to that many points, as in step 5, so that the plane
+   and outlier steps work on fewer points). ``units="auto"`` measures the cloud's extent, the largest
    side of the box holding its central points (``extent_quantile`` trimmed from each end per
    axis, so stray points do not count), and takes the first of metres, millimetres, centimetres
    in which that extent lies in ``[min_extent_m, max_extent_m]``, the size range of one
@@ -106,6 +108,10 @@ class PreprocessOptions:
         Standard deviations above the mean score beyond which a point is an outlier.
     max_points
         Point budget for voxel downsampling; None keeps every point.
+    presample_points
+        Clouds larger than this are voxel-downsampled to it right after the unit step (reported
+        as a ``presample`` step), because plane search and outlier removal cost time in
+        proportion to the points; None (the default) skips it.
     voxel_size_rtol
         The voxel-size bisection stops when its bracket is narrower than this relative width.
     min_points
@@ -134,6 +140,7 @@ class PreprocessOptions:
     outlier_neighbours: int = 10
     outlier_std_ratio: float = 2.0
     max_points: int | None = 20_000
+    presample_points: int | None = None
     voxel_size_rtol: float = 0.01
     min_points: int = 10
     require_volume: bool = True
@@ -164,13 +171,12 @@ class PreprocessOptions:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise InputError(f"expected {name} as an integer >= 1, got {value!r}")
-        if self.max_points is not None and (
-            not isinstance(self.max_points, (int, np.integer)) or self.max_points < self.min_points
-        ):
-            raise InputError(
-                f"expected max_points as None or an integer >= min_points ({self.min_points}), "
-                f"got {self.max_points!r}"
-            )
+        for name in ("max_points", "presample_points"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, (int, np.integer)) or value < self.min_points):
+                raise InputError(
+                    f"expected {name} as None or an integer >= min_points ({self.min_points}), got {value!r}"
+                )
 
 
 def _check_range(
@@ -413,6 +419,12 @@ def preprocess(
     pts = pts * scale
     viewpoint = viewpoint * scale
     record("units", len(pts), len(pts), detail, "unit conversion")
+
+    if options.presample_points is not None and len(pts) > options.presample_points:
+        n_in = len(pts)
+        pts, colors, size_m = _voxel_downsample(pts, colors, options.presample_points, options.voxel_size_rtol)
+        record("presample", n_in, len(pts), f"voxel {size_m * 1e3:.3g} mm before the plane and outlier steps",
+               "presampling")
 
     plane = None
     n_in = len(pts)
