@@ -2,8 +2,9 @@
 
 :func:`attribute_table` is thesis table 4.2 (accuracy of each attribute, per source);
 :func:`affordance_table` the numbers of thesis figure 4.8 (affordance accuracy without and
-with the environment). A :class:`Table` holds formatted text cells, so its Markdown
-(:func:`to_markdown`) and CSV (:func:`write_csv`) forms say the same thing.
+with the environment). A :class:`~affordgrasp.report.model.ReportTable` (``Table`` here) holds formatted text
+cells, so its Markdown (:func:`to_markdown`), CSV (:func:`write_csv`) and report forms say
+the same thing.
 """
 
 from __future__ import annotations
@@ -13,12 +14,12 @@ import io
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 from affordgrasp.errors import InputError
 from affordgrasp.evaluation.kb import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
 from affordgrasp.io.files import atomic_write
+from affordgrasp.report.model import ReportTable as Table
 
 __all__ = ["MISSING", "SOURCE_ORDER", "THESIS_ZERO_SHOT_ACCURACY", "Table", "affordance_table", "attribute_table",
            "format_percent", "to_markdown", "write_csv", "zero_shot_table"]
@@ -29,33 +30,6 @@ MISSING = "-"
 SOURCE_ORDER = ("head", "superquadric", "imagenet", "fused")
 # Cells right-aligned in Markdown: numbers, percentages, or missing.
 _NUMERIC = re.compile(r"^(-?\d+(\.\d+)?( %)?|-)$")
-
-
-@dataclass(frozen=True)
-class Table:
-    """A captioned table of text cells.
-
-    Attributes
-    ----------
-    title : str
-    columns : tuple of str
-    rows : tuple of tuple of str
-        One cell per column each.
-    """
-
-    title: str
-    columns: tuple[str, ...]
-    rows: tuple[tuple[str, ...], ...]
-
-    def __post_init__(self) -> None:
-        columns = tuple(str(c) for c in self.columns)
-        rows = tuple(tuple(str(cell) for cell in row) for row in self.rows)
-        bad = [k for k, row in enumerate(rows) if len(row) != len(columns)]
-        if bad:
-            raise InputError(f"expected {len(columns)} cells per row of {self.title!r}, got "
-                             f"{len(rows[bad[0]])} in row {bad[0]}")
-        object.__setattr__(self, "columns", columns)
-        object.__setattr__(self, "rows", rows)
 
 
 def format_percent(value: float | None) -> str:
