@@ -11,6 +11,7 @@ The cloud's frame is kept throughout: poses come out in it, named by ``frame_id`
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,9 +33,12 @@ from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.perception.backbone import Backbone
 from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
+from affordgrasp.perception.sources import environment_from_room
 
 __all__ = ["ConstrainedGrasps", "FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PredictionResult",
            "RankedRegion", "ScoringOptions", "constrained_grasps", "fit_cloud", "plan_grasps"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,15 +251,19 @@ class ScoringOptions:
     infeasible_factor : float
         Score factor of a region whose width the hand cannot span.
     contain_affordance : str
-        The affordance whose objects are grasped on the central band (thesis: to contain).
-    contain_threshold : float
-        Probability of that affordance from which the band is used.
+        The affordance whose objects are grasped on the central band (thesis: to contain):
+        the band is used when the knowledge base says it holds (``Prediction.holds``).
     """
 
     clearance_m: float = 0.025
     infeasible_factor: float = 0.25
     contain_affordance: str = "to_contain"
-    contain_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.clearance_m) and self.clearance_m > 0):
+            raise InputError(f"expected clearance_m as a positive number of metres, got {self.clearance_m!r}")
+        if not 0.0 <= self.infeasible_factor <= 1.0:
+            raise InputError(f"expected infeasible_factor in [0, 1], got {self.infeasible_factor!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -294,6 +302,9 @@ class RankedRegion:
 class ConstrainedGrasps:
     """Grasp regions before and after the affordance constraint, each list best first.
 
+    ``before`` are the thesis's dense regions ranked by density alone: their other factors
+    are reported (their ``opening`` is always 1) but do not rank them.
+
     ``vertical`` is the axis the slabs follow (cloud frame), ``slab_of`` the slab of every
     candidate, ``band`` the slabs allowed after the constraint (all of them for objects that
     are not to contain), ``reason`` one line on what was done.
@@ -314,7 +325,11 @@ def _ranked(regions: Sequence[GraspRegion], candidates: GraspCandidates, superqu
     if not regions:
         return ()
     centroids = np.array([r.centroid_m for r in regions])
-    poses = hand_poses(centroids, superquadric, hand, frame_id=frame_id,
+    # The hand goes to the region's candidate nearest its centroid: the centroid of a curved
+    # patch lies inside the object, and that of a patch round the whole object near its centre.
+    anchors = np.array([candidates.points_m[r.point_indices][
+        np.argmin(np.linalg.norm(candidates.points_m[r.point_indices] - r.centroid_m, axis=1))] for r in regions])
+    poses = hand_poses(anchors, superquadric, hand, frame_id=frame_id,
                        support_normal=None if plane is None else plane.normal, options=pose_options)
     heights = None if plane is None else heights_above(centroids, plane.normal, plane.offset_m)
     allowed = np.isin(slab_of, band)
@@ -338,11 +353,20 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
     (objects to contain: dense candidates of the central band, split into sectors about the
     vertical so each is reachable from one side; others: the dense regions; both ranked by the
     combined score of :class:`ScoringOptions`)."""
+    if support_plane is None and up is None:
+        logger.warning("no support plane and no 'up' direction: the slabs follow the superquadric's z axis")
     vertical = vertical_axis(superquadric, support_normal=None if support_plane is None else support_plane.normal,
                              up=up)
     slab_of = slab_indices(candidates.points_m, vertical, n_slabs=slab_options.n_slabs)
+    sectors = sector_indices(candidates.points_m, superquadric.translation, vertical,
+                             sector_rad=slab_options.sector_rad)
+    relaxed = RegionOptions(diameter_m=region_options.diameter_m, min_points=0,
+                            link_radius_m=region_options.link_radius_m)
     every = tuple(range(slab_options.n_slabs))
     dense = find_regions(candidates, options=region_options)
+    if not dense:  # no dense spot anywhere: every candidate may hold the hand, one side at a time
+        dense = find_regions(candidates, options=relaxed, groups=sectors)
+    # The thesis's regions: ranked by density alone, the other factors reported but not applied.
     before = _ranked(dense, candidates, superquadric, hand, slab_of, every, support_plane, frame_id, pose_options,
                      ScoringOptions(clearance_m=scoring.clearance_m, infeasible_factor=1.0))
     before = tuple(sorted(before, key=lambda r: -r.density))
@@ -353,13 +377,9 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
                                  "not to contain: dense regions, ranked by the combined score")
     band = central_slabs(slab_options)
     within = np.isin(slab_of, band)
-    sectors = sector_indices(candidates.points_m, superquadric.translation, vertical,
-                             sector_rad=slab_options.sector_rad)
     regions = find_regions(candidates, options=region_options, within=within, groups=sectors)
     reason = f"to contain: dense candidates of the central slabs {band[0]}-{band[-1]} of {slab_options.n_slabs}"
     if not regions:  # no dense spot on the band: every band candidate may hold the hand
-        relaxed = RegionOptions(diameter_m=region_options.diameter_m, min_points=0,
-                                link_radius_m=region_options.link_radius_m)
         regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
         reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
                   "so every candidate there was allowed")
@@ -370,7 +390,7 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
 
 # -- the whole pipeline (thesis figure 5.1) --------------------------------------------------------
 PREDICTION_FORMAT = "affordgrasp-prediction"
-#: Version of the JSON written by :meth:`PredictionResult.to_dict` (``schemas/prediction.schema.json``).
+#: Version of the JSON written by :meth:`PredictionResult.to_dict` (``affordgrasp/data/prediction.schema.json``).
 PREDICTION_VERSION = 1
 
 
@@ -409,7 +429,7 @@ class PredictionResult:
     timings_s: Mapping[str, float]
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready result following ``schemas/prediction.schema.json``."""
+        """JSON-ready result following ``affordgrasp/data/prediction.schema.json``."""
         fitted = self.fitted.to_dict()
         explanation = self.prediction.to_dict()["explanation"]
         return {
@@ -470,6 +490,7 @@ class Pipeline:
         if model is not None and model.schema.to_dict() != kb.schema.to_dict():
             raise InputError(f"expected heads trained on the knowledge base's schema {kb.schema.name!r}, "
                              f"got {model.schema.name!r}")
+        kb.schema.check_labels("affordance", [options.scoring.contain_affordance])
         self.kb = kb
         self.model = model
         self.backbone = backbone
@@ -497,7 +518,12 @@ class Pipeline:
         """
         rng = np.random.default_rng(0) if rng is None else rng
         start = time.perf_counter()
-        perceiver = self._perceiver(image is not None or scene is not None)
+        if scene is not None and room is not None:
+            raise InputError("expected a scene image or a room name, got both")
+        if room is not None and "environment" in self.kb.schema.attribute_names:
+            environment_from_room(self.kb.schema.attribute("environment"), room)  # unknown rooms fail before any work
+        label_free = self.options.perception.use_label_free
+        perceiver = self._perceiver(image is not None or (scene is not None and label_free))
         fitted = fit_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,
                            support_plane=support_plane, preprocess_options=self.options.preprocess,
                            fit_options=self.options.fit, rng=rng)
@@ -514,7 +540,7 @@ class Pipeline:
         timings["candidates"] = time.perf_counter() - clock
         clock = time.perf_counter()
         scoring = self.options.scoring
-        contain = dict(prediction.affordances).get(scoring.contain_affordance, 0.0) >= scoring.contain_threshold
+        contain = scoring.contain_affordance in prediction.holds
         grasps = constrained_grasps(candidates, fitted.superquadric, self.hand, contain=contain,
                                     support_plane=fitted.support_plane, up=up, frame_id=frame_id,
                                     region_options=self.options.regions, slab_options=self.options.slabs,

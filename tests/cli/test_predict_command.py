@@ -6,6 +6,7 @@ import json
 from importlib import resources
 
 import jsonschema
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -35,6 +36,26 @@ def test_predict_one_cloud_with_its_crop(small_builtin):
     assert "affordances:" in result.stdout and "grasp regions after" in result.stdout
 
 
+def test_predict_with_a_known_table_and_up(small_builtin):
+    cloud, _ = _view(small_builtin, "mug")
+    # The object-only cloud with the table given (the view's own) and with no table at all.
+    from affordgrasp.datasets.builtin import load_builtin
+
+    view = next(v for v in load_builtin(small_builtin).views if v.cloud_path == cloud)
+    plane = view.table_plane()
+    given = runner.invoke(app, ["predict", "--cloud", str(cloud), "--json", "--plane",
+                                ",".join(f"{v:.9f}" for v in (*plane.normal, plane.offset_m))])
+    assert given.exit_code == 0, given.output
+    payload = json.loads(given.stdout)
+    np.testing.assert_allclose(payload["grasps"]["vertical"], plane.normal, atol=1e-6)
+    up = ",".join(f"{v:.6f}" for v in plane.normal)
+    free = runner.invoke(app, ["predict", "--cloud", str(cloud), "--json", "--no-plane", "--up", up])
+    assert free.exit_code == 0, free.output
+    payload = json.loads(free.stdout)
+    assert payload["support_plane"] is None
+    assert abs(np.dot(payload["grasps"]["vertical"], plane.normal)) > 0.7  # the model axis nearest "up"
+
+
 def test_predict_a_batch_writes_json_lines(small_builtin, tmp_path):
     out = tmp_path / "results.jsonl"
     result = runner.invoke(app, ["predict", "--batch", str(small_builtin), "--out", str(out), "--room", "kitchen", "--json"])
@@ -53,10 +74,15 @@ def test_predict_a_batch_writes_json_lines(small_builtin, tmp_path):
     (["predict", "--cloud", "CLOUD", "--room", "kitchen", "--scene", "CROP"], "both"),
     (["predict", "--cloud", "CLOUD", "--out", "OUT"], "--batch"),
     (["predict", "--cloud", "CROP"], "CROP"),
+    (["predict", "--batch", "DATA", "--image", "CROP"], "--image"),
+    (["predict", "--batch", "DATA", "--room", "garage"], "garage"),
+    (["predict", "--cloud", "CLOUD", "--plane", "0,0,1"], "four numbers"),
+    (["predict", "--cloud", "CLOUD", "--up", "0,0"], "--up as X,Y,Z"),
+    (["predict", "--cloud", "CLOUD", "--plane", "0,0,1,0", "--no-plane"], "both"),
 ])
 def test_predict_errors_are_one_line(small_builtin, tmp_path, args, message):
     cloud, crop = _view(small_builtin, "lemon")
-    names = {"CLOUD": str(cloud), "CROP": str(crop), "OUT": str(tmp_path / "o.jsonl")}
+    names = {"CLOUD": str(cloud), "CROP": str(crop), "OUT": str(tmp_path / "o.jsonl"), "DATA": str(small_builtin)}
     result = runner.invoke(app, [names.get(a, a) for a in args])
     assert result.exit_code == 3, result.output
     lines = result.stderr.strip().splitlines()

@@ -165,3 +165,17 @@ def test_bad_use_raises_typed_errors():
         kb.predict(observation_from_labels(SCHEMA, {"shape": "box"}))  # other schema's entities
     with pytest.raises(UnknownLabelError, match="to_fly"):
         KnowledgeBase(TOY).fit([LabelledObservation(obs, {"to_fly": 1.0})])
+
+
+def test_one_affordance_schema_and_settings():
+    one = Schema("one", (Attribute("shape", "hasShape", ("box", "round")),), "hasAffordance", ("to_eat",))
+    data = [LabelledObservation(observation_from_labels(one, {"shape": s}), {"to_eat": float(s == "round")})
+            for s in ("box", "round", "round", "box")]
+    kb = KnowledgeBase(one, tree_min_samples_leaf=1).fit(data)
+    for reasoner in ("bayes", "tree"):
+        prediction = kb.predict(observation_from_labels(one, {"shape": "round"}), reasoner=reasoner)
+        assert prediction.affordances[0][0] == "to_eat" and prediction.affordances[0][1] > 0.5
+    with pytest.raises(InputError, match="threshold"):
+        KnowledgeBase(one, threshold=0.0)
+    with pytest.raises(InputError, match="tree_min_samples_leaf"):
+        KnowledgeBase(one, tree_min_samples_leaf=0)

@@ -124,3 +124,43 @@ def test_pipeline_rejects_bad_input():
         pipeline.predict(np.full((100, 3), np.nan))
     with pytest.raises(InputError, match="room"):
         pipeline.predict(np.random.default_rng(0).normal(size=(500, 3)) * 0.03 + [0, 0, 0.6], room="garage")
+
+
+def test_complete_cloud_gets_a_stable_pose():
+    """A closed ellipsoid is one region round the whole object; its pose must not depend on noise."""
+    truth = Superquadric(scale=np.array([0.04, 0.03, 0.05]), exponents=np.array([1.0, 1.0]), translation=np.array([0, 0, 0.6]))
+    points = view_cloud(truth, np.random.default_rng(1), n_points=3000, noise=0.005).points_m
+    poses = []
+    for seed in (0, 1):
+        fitted = fit_cloud(points, complete=True, rng=np.random.default_rng(seed))
+        candidates = grasp_candidates(fitted.superquadric, fitted.points_m)
+        grasps = constrained_grasps(candidates, fitted.superquadric, load_hand("icub"), contain=False, up=[0, 0, 1])
+        assert grasps.after
+        poses.append(grasps.after[0].pose)
+        # the hand goes to a candidate of the region, on the surface, not to its centroid near the centre
+        region = grasps.after[0].region
+        assert np.min(np.linalg.norm(candidates.points_m[region.point_indices] - poses[-1].grasp_point_m, axis=1)) < 0.06
+    assert poses[0].approach @ poses[1].approach > 0.9
+
+
+def test_sparse_clouds_still_get_regions_for_every_affordance():
+    truth, plane = _object([0.1, 0.1, 0.1], [1.0, 1.0])  # a 20 cm ball seen by 60 points
+    points = view_cloud(truth, np.random.default_rng(0), n_points=60, partial=True, noise=0.01).points_m
+    fitted = fit_cloud(points, viewpoint=np.zeros(3), support_plane=plane, rng=np.random.default_rng(0))
+    candidates = grasp_candidates(fitted.superquadric, fitted.points_m)
+    for contain in (False, True):
+        grasps = constrained_grasps(candidates, fitted.superquadric, load_hand("icub"), contain=contain,
+                                    support_plane=fitted.support_plane)
+        assert grasps.after, contain
+
+
+def test_scoring_and_pipeline_settings_are_checked():
+    from affordgrasp.errors import UnknownLabelError
+    from affordgrasp.pipeline import PipelineOptions, ScoringOptions
+
+    with pytest.raises(InputError, match="infeasible_factor"):
+        ScoringOptions(infeasible_factor=1.5)
+    with pytest.raises(InputError, match="clearance_m"):
+        ScoringOptions(clearance_m=0.0)
+    with pytest.raises(UnknownLabelError, match="to_contian"):
+        Pipeline(builtin_knowledge_base(), options=PipelineOptions(scoring=ScoringOptions(contain_affordance="to_contian")))

@@ -22,7 +22,7 @@ def demo_command(
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
 ) -> None:
     """Train what needs training, run the pipeline on the held-out objects, write demo-report/index.html."""
-    from affordgrasp.demo import run_demo
+    from affordgrasp.demo import REPORT_ELEVATION_DEG, run_demo
 
     with reported_errors():
         dataset = built_dataset(data, seed)
@@ -39,11 +39,11 @@ def demo_command(
     if json_output:
         print_json(summary.to_dict())
         return
-    table = Table(title="held-out objects (45 degree views)")
+    table = Table(title=f"held-out objects ({REPORT_ELEVATION_DEG:g} degree views)")
     for column in ("object", "annotated", "best, room named", "best, no room", "top slabs", "ms"):
         table.add_column(column, justify="right" if column == "ms" else "left")
     for o in summary.objects:
-        if o.elevation_deg == 45.0:
+        if o.elevation_deg == REPORT_ELEVATION_DEG:
             slabs = "-" if not o.top_slabs else f"{min(o.top_slabs)}-{max(o.top_slabs)}"
             table.add_row(o.name, ", ".join(o.truth), o.best_with_room, o.best_without_room, slabs,
                           f"{1e3 * o.timings_s['total']:.0f}")

@@ -135,13 +135,13 @@ def _load(cloud: Path, units: Units, viewpoint: str | None, raw: bool) -> tuple[
     return data, camera, PreprocessOptions(units=units.value)
 
 
-def _parse_point(text: str) -> np.ndarray:
+def _parse_point(text: str, *, option: str = "--viewpoint") -> np.ndarray:
     try:
         values = np.array([float(v) for v in text.split(",")])
     except ValueError:
         values = np.empty(0)
     if values.shape != (3,) or not np.all(np.isfinite(values)):
-        raise InputError(f"expected --viewpoint as X,Y,Z (three numbers), got {text!r}")
+        raise InputError(f"expected {option} as X,Y,Z (three numbers), got {text!r}")
     return values
 
 

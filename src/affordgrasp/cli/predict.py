@@ -14,13 +14,14 @@ from rich.text import Text
 
 from affordgrasp.cli._app import app
 from affordgrasp.cli._common import console, err_console, print_json, progress_bar, reported_errors
-from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load
+from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load, _parse_point
 from affordgrasp.cli.knowledge import ReasonerName
-from affordgrasp.errors import AffordGraspError, InputError
+from affordgrasp.errors import AffordGraspError, DatasetError, InputError
 from affordgrasp.io.files import atomic_write
 
 
-def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerName, hand: str, units: Units) -> Any:
+def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerName, hand: str, units: Units,
+              find_plane: bool) -> Any:
     from affordgrasp.knowledge.kb import builtin_knowledge_base
     from affordgrasp.knowledge.store import load_kb
     from affordgrasp.perception.heads import AttributeModel
@@ -37,7 +38,8 @@ def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerN
             raise InputError(f"expected heads trained on {backbone.name}, got heads of {model.backbone}")
     defaults = PipelineOptions()
     options = dataclasses.replace(defaults, reasoner=reasoner.value,
-                                  preprocess=dataclasses.replace(defaults.preprocess, units=units.value))
+                                  preprocess=dataclasses.replace(defaults.preprocess, units=units.value,
+                                                                 remove_plane=find_plane))
     return Pipeline(kb, model=model, backbone=backbone, hand=hand, options=options)
 
 
@@ -56,6 +58,10 @@ def predict_command(
     batch: Path = typer.Option(None, "--batch", exists=True, file_okay=False, help="Run every view of a built-in-format data set instead."),
     out: Path = typer.Option(None, "--out", dir_okay=False, help="With --batch: write one JSON line per view here."),
     frame: str = typer.Option("camera", "--frame", help="Name of the cloud's frame, reported with every pose."),
+    plane: str = typer.Option(None, "--plane", metavar="NX,NY,NZ,D",
+                              help="The support plane n . p + d = 0 (metres, n towards the object), when known."),
+    no_plane: bool = typer.Option(False, "--no-plane", help="The cloud holds no support surface: do not look for one."),
+    up: str = typer.Option(None, "--up", metavar="X,Y,Z", help="Which way is up in the cloud's frame, when no plane is known."),
     kb_path: Path = typer.Option(None, "--kb", exists=True, dir_okay=False, help="Knowledge base (default: learnt from the built-in annotations)."),
     model_path: Path = typer.Option(None, "--model", exists=True, dir_okay=False, help="Attribute heads (from train attributes)."),
     reasoner: ReasonerName = typer.Option(ReasonerName.bayes, "--reasoner", help="bayes (calibrated) or tree (thesis)."),
@@ -73,19 +79,43 @@ def predict_command(
             raise InputError("expected --scene or --room, got both")
         if out is not None and batch is None:
             raise InputError("expected --out only with --batch")
-        pipeline = _pipeline(kb_path, model_path, reasoner, hand, units)
+        if plane is not None and no_plane:
+            raise InputError("expected --plane or --no-plane, got both")
+        if batch is not None:
+            given = [name for name, value in (("--image", image), ("--scene", scene), ("--viewpoint", viewpoint),
+                                              ("--plane", plane), ("--up", up)) if value is not None]
+            given += [name for name, on in (("--frame", frame != "camera"), ("--units", units is not Units.auto),
+                                            ("--no-plane", no_plane)) if on]
+            if given:
+                raise InputError(f"expected no {', '.join(given)} with --batch (each view brings its own), got them")
+        pipeline = _pipeline(kb_path, model_path, reasoner, hand, units, find_plane=not no_plane)
         if batch is not None:
             _batch(pipeline, batch, out, room, seed, json_output)
             return
         data, camera, _ = _load(cloud, units, viewpoint, raw=False)
         result = pipeline.predict(data.points_m, colors_rgb=data.colors_rgb, image=_image(image), scene=_image(scene),
-                                  room=room, viewpoint=camera, frame_id=frame, name=cloud.stem,
+                                  room=room, viewpoint=camera, support_plane=_plane(plane),
+                                  up=None if up is None else _parse_point(up, option="--up"), frame_id=frame, name=cloud.stem,
                                   rng=np.random.default_rng(seed))
     payload = result.to_dict()
     if json_output:
         print_json(payload)
         return
     _print(payload)
+
+
+def _plane(text: str | None) -> Any:
+    from affordgrasp.io.preprocess import SupportPlane
+
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 4:
+        raise InputError(f"expected --plane as NX,NY,NZ,D (four numbers), got {text!r}")
+    return SupportPlane(normal=np.array(values[:3]), offset_m=values[3])
 
 
 def _print(payload: dict[str, Any]) -> None:
@@ -118,6 +148,10 @@ def _batch(pipeline: Any, root: Path, out: Path | None, room: str | None, seed: 
     from affordgrasp.datasets.builtin import load_builtin
 
     dataset = load_builtin(root)
+    if room is not None and "environment" in pipeline.kb.schema.attribute_names:
+        from affordgrasp.perception.sources import environment_from_room
+
+        environment_from_room(pipeline.kb.schema.attribute("environment"), room)  # fail once, not per view
     lines, failed = [], []
     with progress_bar() as progress:
         task = progress.add_task("predicting", total=len(dataset.views))
@@ -127,11 +161,14 @@ def _batch(pipeline: Any, root: Path, out: Path | None, room: str | None, seed: 
                 result = pipeline.predict(cloud.points_m, colors_rgb=cloud.colors_rgb, image=view.load_rgb(), room=room,
                                           viewpoint=np.zeros(3), support_plane=view.table_plane(), frame_id="camera",
                                           name=view.rgb_path.name, rng=np.random.default_rng(seed))
-                lines.append(json.dumps({"view": view.rgb_path.name, "object": view.object_name, **result.to_dict()}))
+                lines.append(json.dumps({"view": view.rgb_path.name, "object": view.object_name, **result.to_dict()},
+                                        allow_nan=False))
             except AffordGraspError as exc:
                 failed.append({"view": view.rgb_path.name, "error": str(exc)})
                 err_console.print(f"warning: {view.rgb_path.name}: {exc}", markup=False, soft_wrap=True)
             progress.advance(task)
+    if not lines:
+        raise DatasetError(f"expected at least one view of {root} to be predicted, got none ({len(failed)} failed)")
     if out is not None:
         text = "".join(line + "\n" for line in lines).encode()
         atomic_write(out, lambda stream: stream.write(text))

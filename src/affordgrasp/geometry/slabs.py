@@ -29,7 +29,8 @@ class SlabOptions:
     central : int
         How many slabs in the middle make the central band (thesis: 4 for containers).
     sector_rad : float
-        Angular width of the sectors a band region is split into, radians.
+        Angular width of the sectors a band region is split into, radians (rounded so that a
+        whole number of sectors goes round: 100 degrees gives four of 90).
     """
 
     n_slabs: int = 10
@@ -100,7 +101,8 @@ def heights_above(points_m: ArrayLike, normal: ArrayLike, offset_m: float) -> ND
 
 def sector_indices(points_m: ArrayLike, centre_m: ArrayLike, axis: ArrayLike, *, sector_rad: float) -> NDArray[np.int64]:
     """(n,) int: the angular sector of each point about the line through ``centre_m`` along
-    ``axis`` (sectors of ``sector_rad``, counted from an arbitrary but fixed direction)."""
+    ``axis`` (``round(2 pi / sector_rad)`` equal sectors, counted from an arbitrary but fixed
+    direction)."""
     points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
     u = _unit(axis, "axis")
     # A fixed reference perpendicular to the axis: the world axis least aligned with it.

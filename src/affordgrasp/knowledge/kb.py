@@ -72,8 +72,9 @@ class PathStep:
 
 @dataclass(frozen=True)
 class Contribution:
-    """How much one attribute moved the top affordance: a log-odds change (bayes) or the
-    impurity its tests removed on the decision path (tree)."""
+    """How much one attribute moved the prediction: the change it made to the best
+    affordance's log-odds (bayes), or the impurity its tests removed on the decision path,
+    over all affordances together (tree)."""
 
     attribute: str
     value: float
@@ -151,6 +152,11 @@ class KnowledgeBase:
 
     def __init__(self, schema: Schema, *, smoothing: float = 1.0, threshold: float = 0.5,
                  tree_min_samples_leaf: int = 2, random_state: int = 0) -> None:
+        if not 0.0 < threshold <= 1.0:
+            raise InputError(f"expected threshold in (0, 1], got {threshold!r}")
+        if isinstance(tree_min_samples_leaf, bool) or not isinstance(tree_min_samples_leaf, int) \
+                or tree_min_samples_leaf < 1:
+            raise InputError(f"expected tree_min_samples_leaf as an integer >= 1, got {tree_min_samples_leaf!r}")
         self.schema = schema
         self.smoothing = smoothing
         self.threshold = threshold
@@ -272,14 +278,17 @@ class KnowledgeBase:
 
     def _tree_proba(self, row: NDArray[np.float64]) -> NDArray[np.float64]:
         probas = self.tree_.predict_proba(row[None, :])
-        if len(self.schema.affordances) == 1:
-            probas = [probas]
+        classes_per_output = self.tree_.classes_
+        if len(self.schema.affordances) == 1:  # scikit-learn drops the per-output lists for one output
+            probas, classes_per_output = [probas], [classes_per_output]
         out = np.zeros(len(self.schema.affordances))
-        for j, (proba, classes) in enumerate(zip(probas, self.tree_.classes_)):
+        for j, (proba, classes) in enumerate(zip(probas, classes_per_output)):
             out[j] = proba[0, list(classes).index(1)] if 1 in classes else 0.0
         return out
 
-    def _tree_contributions(self, row: NDArray[np.float64], output: int) -> list[tuple[str, float, str]]:
+    def _tree_contributions(self, row: NDArray[np.float64]) -> list[tuple[str, float, str]]:
+        """Per attribute: the impurity its tests removed along the row's decision path (the
+        tree's impurity is over all affordances together), and the tests themselves."""
         tree = self.tree_.tree_
         path = self.tree_.decision_path(row[None, :]).indices
         names, owners = self.feature_names(), self._feature_attributes()
@@ -338,7 +347,7 @@ class KnowledgeBase:
             row = self._tree_row(observation)
             probabilities = self._tree_proba(row)
             best = int(np.argmax(probabilities))
-            raw = self._tree_contributions(row, best)
+            raw = self._tree_contributions(row)
             order = sorted(range(len(raw)), key=lambda i: -raw[i][1])
         ranking = np.argsort(-probabilities, kind="stable")
         affordances = tuple((self.schema.affordances[i], float(probabilities[i])) for i in ranking)

@@ -28,7 +28,7 @@ from affordgrasp.errors import InputError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.knowledge.evidence import AttributePosterior, Observation
 from affordgrasp.knowledge.schema import Schema
-from affordgrasp.perception.backbone import Backbone
+from affordgrasp.perception.backbone import Backbone, check_images
 from affordgrasp.perception.fusion import FusionOptions, fuse
 from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.imagenet import imagenet_table
@@ -61,6 +61,10 @@ class PerceptionOptions:
     shape_rules: ShapeRules = field(default_factory=ShapeRules)
     sources: SourceOptions = field(default_factory=SourceOptions)
     fusion: FusionOptions = field(default_factory=FusionOptions)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.scene_grid, bool) or not isinstance(self.scene_grid, int) or self.scene_grid < 1:
+            raise InputError(f"expected scene_grid as an integer >= 1, got {self.scene_grid!r}")
 
 
 def scene_tiles(image: NDArray[np.uint8], grid: int) -> list[NDArray[np.uint8]]:
@@ -112,6 +116,7 @@ class AttributePerceiver:
             features = output.features[0]
             crop_probs = None if output.imagenet_probs is None else output.imagenet_probs[0]
         if scene is not None and self.options.use_label_free:
+            (scene,) = check_images([scene])
             output = self.backbone(scene_tiles(scene, self.options.scene_grid))
             scene_probs = None if output.imagenet_probs is None else output.imagenet_probs.mean(axis=0)
         found = self.sources(features=features, imagenet_probs=crop_probs, superquadric=superquadric,
