@@ -4,8 +4,8 @@
 
 1. ``finite`` — drop points with a NaN or infinite coordinate.
 2. ``units`` — scale to metres (then, only with ``presample_points`` set and exceeded, a
-   ``presample`` step: voxel downsampling to that many points, as in step 5, so that the plane
-   and outlier steps work on fewer points). ``units="auto"`` measures the cloud's extent, the largest
+   ``presample`` step: a random subset of that many points, so that the plane and outlier
+   steps work on fewer points). ``units="auto"`` measures the cloud's extent, the largest
    side of the box holding its central points (``extent_quantile`` trimmed from each end per
    axis, so stray points do not count), and takes the first of metres, millimetres, centimetres
    in which that extent lies in ``[min_extent_m, max_extent_m]``, the size range of one
@@ -109,9 +109,9 @@ class PreprocessOptions:
     max_points
         Point budget for voxel downsampling; None keeps every point.
     presample_points
-        Clouds larger than this are voxel-downsampled to it right after the unit step (reported
-        as a ``presample`` step), because plane search and outlier removal cost time in
-        proportion to the points; None (the default) skips it.
+        Clouds larger than this are cut to a random subset of this many points right after
+        the unit step (reported as a ``presample`` step), because plane search and outlier
+        removal cost time in proportion to the points; None (the default) skips it.
     voxel_size_rtol
         The voxel-size bisection stops when its bracket is narrower than this relative width.
     min_points
@@ -422,9 +422,12 @@ def preprocess(
 
     if options.presample_points is not None and len(pts) > options.presample_points:
         n_in = len(pts)
-        pts, colors, size_m = _voxel_downsample(pts, colors, options.presample_points, options.voxel_size_rtol)
-        record("presample", n_in, len(pts), f"voxel {size_m * 1e3:.3g} mm before the plane and outlier steps",
-               "presampling")
+        # A random subset: it costs nothing next to the steps it speeds up, and the voxel step
+        # evens the density out later anyway.
+        keep = np.zeros(n_in, dtype=bool)
+        keep[rng.choice(n_in, options.presample_points, replace=False)] = True
+        pts, colors = _select(pts, colors, keep)
+        record("presample", n_in, len(pts), "random subset before the plane and outlier steps", "presampling")
 
     plane = None
     n_in = len(pts)
