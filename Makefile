@@ -21,7 +21,7 @@ browser:
 # robosuite is installed for its object meshes only, without its simulator dependencies.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[data,dev]'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[data,dev,ray]'
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps 'robosuite==1.5.2'
 	touch $(STAMP)
 
