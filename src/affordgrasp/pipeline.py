@@ -400,12 +400,19 @@ def _pipeline_preprocess() -> PreprocessOptions:
     return PreprocessOptions(max_points=4000, presample_points=8000, ransac_score_points=2000)
 
 
+def _pipeline_fit() -> FitOptions:
+    # Stopping LM at a relative cost change of 1e-3 instead of 1e-5 left the median IoU and the
+    # share above 0.8 unchanged on 100 single-view protocol clouds (with and without outliers)
+    # and the median residual on the built-in views, and cut the fit on real views by 40 %.
+    return FitOptions(relative_tolerance=1e-3)
+
+
 @dataclass(frozen=True)
 class PipelineOptions:
     """Settings of every stage; ``reasoner`` is the knowledge base's (``"bayes"`` or ``"tree"``)."""
 
     preprocess: PreprocessOptions = field(default_factory=_pipeline_preprocess)
-    fit: FitOptions | None = None
+    fit: FitOptions | None = field(default_factory=_pipeline_fit)
     candidates: CandidateOptions = field(default_factory=CandidateOptions)
     regions: RegionOptions = field(default_factory=RegionOptions)
     slabs: SlabOptions = field(default_factory=SlabOptions)
