@@ -1,9 +1,11 @@
-"""``affordgrasp predict``: one observation (or a whole data set) through the pipeline."""
+"""``affordgrasp predict``: one observation, a whole data set, or every cloud of a ROS bag through the pipeline."""
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -13,11 +15,25 @@ from rich.table import Table
 from rich.text import Text
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import console, err_console, print_json, progress_bar, reported_errors
+from affordgrasp.cli._common import _jsonable, console, err_console, print_json, progress_bar, reported_errors
 from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load, _parse_point
 from affordgrasp.cli.knowledge import ReasonerName
-from affordgrasp.errors import AffordGraspError, DatasetError, InputError
+from affordgrasp.errors import AffordGraspError, CloudFormatError, DatasetError, InputError
 from affordgrasp.io.files import atomic_write
+
+
+class RosVersion(str, enum.Enum):
+    """ROS version of an output bag."""
+
+    ros1 = "1"
+    ros2 = "2"
+
+
+class Storage(str, enum.Enum):
+    """Storage plugin of a ROS 2 output bag."""
+
+    sqlite3 = "sqlite3"
+    mcap = "mcap"
 
 
 def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerName, hand: str, units: Units,
@@ -57,6 +73,15 @@ def predict_command(
     room: str = typer.Option(None, "--room", help="The room the robot is in (kitchen, office, ...)."),
     batch: Path = typer.Option(None, "--batch", exists=True, file_okay=False, help="Run every view of a built-in-format data set instead."),
     out: Path = typer.Option(None, "--out", dir_okay=False, help="With --batch: write one JSON line per view here."),
+    bag: Path = typer.Option(None, "--bag", exists=True,
+                             help="Run every cloud message of a ROS bag instead: a ROS 1 .bag file, or a ROS 2 bag directory (or its .db3 / .mcap file)."),
+    cloud_topic: str = typer.Option(None, "--cloud-topic", help="With --bag: the sensor_msgs/PointCloud2 topic (points in metres, in the message's frame)."),
+    image_topic: str = typer.Option(None, "--image-topic",
+                                    help="With --bag: a sensor_msgs/Image topic; each cloud gets the image stamped nearest it, within 0.1 s."),
+    out_bag: Path = typer.Option(None, "--out-bag",
+                                 help="With --bag: write a bag of the grasp poses (PoseStamped on /affordgrasp/grasps) and RViz markers (MarkerArray on /affordgrasp/markers)."),
+    ros: RosVersion = typer.Option(None, "--ros", help="ROS version of --out-bag (default: 1 if it ends in .bag, else 2)."),
+    storage: Storage = typer.Option(None, "--storage", help="Storage of a ROS 2 --out-bag (default sqlite3)."),
     frame: str = typer.Option("camera", "--frame", help="Name of the cloud's frame, reported with every pose."),
     plane: str = typer.Option(None, "--plane", metavar="NX,NY,NZ,D",
                               help="The support plane n . p + d = 0 (metres, n towards the object), when known."),
@@ -69,18 +94,26 @@ def predict_command(
     units: Units = _UNITS,
     viewpoint: str | None = _VIEWPOINT,
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
-    json_output: bool = typer.Option(False, "--json", help="Print JSON (schema: affordgrasp/data/prediction.schema.json)."),
+    json_output: bool = typer.Option(False, "--json", help="Print JSON (schema: affordgrasp/data/prediction.schema.json); with --bag one line per message."),
 ) -> None:
     """Attributes, ranked affordances with their explanation, and affordance-constrained grasp poses."""
     with reported_errors():
-        if (cloud is None) == (batch is None):
-            raise InputError("expected exactly one of --cloud FILE or --batch DIR, got " + ("both" if cloud else "neither"))
+        modes = [name for name, value in (("--cloud", cloud), ("--batch", batch), ("--bag", bag)) if value is not None]
+        if len(modes) != 1:
+            raise InputError("expected exactly one of --cloud FILE, --batch DIR or --bag BAG, got "
+                             + (" and ".join(modes) if modes else "none"))
         if scene is not None and room is not None:
             raise InputError("expected --scene or --room, got both")
         if out is not None and batch is None:
             raise InputError("expected --out only with --batch")
         if plane is not None and no_plane:
             raise InputError("expected --plane or --no-plane, got both")
+        if bag is None:
+            given = [name for name, value in (("--cloud-topic", cloud_topic), ("--image-topic", image_topic),
+                                              ("--out-bag", out_bag), ("--ros", ros), ("--storage", storage))
+                     if value is not None]
+            if given:
+                raise InputError(f"expected {', '.join(given)} only with --bag, got them with {modes[0]}")
         if batch is not None:
             given = [name for name, value in (("--image", image), ("--scene", scene), ("--viewpoint", viewpoint),
                                               ("--plane", plane), ("--up", up)) if value is not None]
@@ -88,9 +121,23 @@ def predict_command(
                                             ("--no-plane", no_plane)) if on]
             if given:
                 raise InputError(f"expected no {', '.join(given)} with --batch (each view brings its own), got them")
+        if bag is not None:
+            given = [name for name, value in (("--image", image), ("--scene", scene)) if value is not None]
+            given += ["--frame"] if frame != "camera" else []
+            if given:
+                raise InputError(f"expected no {', '.join(given)} with --bag (each message brings its own), got them")
+            if cloud_topic is None:
+                raise InputError("expected --cloud-topic TOPIC with --bag, got none")
+        ros_version = _out_bag_version(out_bag, ros, storage)
         pipeline = _pipeline(kb_path, model_path, reasoner, hand, units, find_plane=not no_plane)
         if batch is not None:
             _batch(pipeline, batch, out, room, seed, json_output)
+            return
+        if bag is not None:
+            _bag(pipeline, bag, cloud_topic=cloud_topic, image_topic=image_topic, out_bag=out_bag,
+                 ros_version=ros_version, storage=(storage or Storage.sqlite3).value, room=room,
+                 viewpoint=np.zeros(3) if viewpoint is None else _parse_point(viewpoint), plane=_plane(plane),
+                 up=None if up is None else _parse_point(up, option="--up"), seed=seed, json_output=json_output)
             return
         data, camera, _ = _load(cloud, units, viewpoint, raw=False)
         result = pipeline.predict(data.points_m, colors_rgb=data.colors_rgb, image=_image(image), scene=_image(scene),
@@ -148,10 +195,7 @@ def _batch(pipeline: Any, root: Path, out: Path | None, room: str | None, seed: 
     from affordgrasp.datasets.builtin import load_builtin
 
     dataset = load_builtin(root)
-    if room is not None and "environment" in pipeline.kb.schema.attribute_names:
-        from affordgrasp.perception.sources import environment_from_room
-
-        environment_from_room(pipeline.kb.schema.attribute("environment"), room)  # fail once, not per view
+    _check_room(pipeline, room)
     lines, failed = [], []
     with progress_bar() as progress:
         task = progress.add_task("predicting", total=len(dataset.views))
@@ -178,3 +222,93 @@ def _batch(pipeline: Any, root: Path, out: Path | None, room: str | None, seed: 
         print_json(summary)
     else:
         console.print(f"{len(lines)} of {len(dataset.views)} views predicted" + (f" -> {out}" if out else ""))
+
+
+def _check_room(pipeline: Any, room: str | None) -> None:
+    """An unknown room fails once, before any observation is predicted."""
+    if room is not None and "environment" in pipeline.kb.schema.attribute_names:
+        from affordgrasp.perception.sources import environment_from_room
+
+        environment_from_room(pipeline.kb.schema.attribute("environment"), room)
+
+
+def _out_bag_version(out_bag: Path | None, ros: RosVersion | None, storage: Storage | None) -> int | None:
+    """The ROS version of --out-bag: --ros, else told by its name (ROS 1 bags end in .bag)."""
+    if out_bag is None:
+        given = [name for name, value in (("--ros", ros), ("--storage", storage)) if value is not None]
+        if given:
+            raise InputError(f"expected {', '.join(given)} only with --out-bag, got no --out-bag")
+        return None
+    version = int(ros.value) if ros is not None else (1 if out_bag.suffix == ".bag" else 2)
+    if version == 1 and storage is not None:
+        raise InputError(f"expected --storage only for a ROS 2 --out-bag, got it with ROS 1 bag {out_bag.name}")
+    return version
+
+
+def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None, out_bag: Path | None,
+         ros_version: int | None, storage: str, room: str | None, viewpoint: np.ndarray, plane: Any,
+         up: np.ndarray | None, seed: int, json_output: bool) -> None:
+    from affordgrasp.io.bags import read_bag, write_result_bag
+
+    _check_room(pipeline, room)
+    observations = read_bag(bag, cloud_topic=cloud_topic, image_topic=image_topic)
+    failed = []
+    shown = 0
+
+    def warn_skipped() -> None:
+        nonlocal shown
+        for skip in observations.skipped[shown:]:
+            stamp = "" if skip.stamp_ns is None else f" (stamp {skip.stamp_ns} ns)"
+            err_console.print(f"warning: skipped {skip.topic} message {skip.index}{stamp}: {skip.reason}",
+                              markup=False, soft_wrap=True)
+        shown = len(observations.skipped)
+
+    def predictions() -> Any:
+        predicted = 0
+        warn_skipped()
+        for observation in observations:
+            warn_skipped()
+            try:
+                result = pipeline.predict(observation.points_m, colors_rgb=observation.colors_rgb,
+                                          image=observation.image, room=room, viewpoint=viewpoint,
+                                          support_plane=plane, up=up, frame_id=observation.frame_id,
+                                          name=f"{bag.name}:{observation.index}", rng=np.random.default_rng(seed))
+            except AffordGraspError as exc:
+                failed.append(observation.index)
+                err_console.print(f"warning: {cloud_topic} message {observation.index}: {exc}", markup=False,
+                                  soft_wrap=True)
+                continue
+            predicted += 1
+            _bag_line(observation, result, json_output)
+            yield observation, result
+        warn_skipped()
+        if not predicted:
+            raise CloudFormatError(f"{bag}: expected at least one message on {cloud_topic} to be predicted, got none "
+                                   f"({observations.messages} messages, {len(failed)} failed, "
+                                   f"{len(observations.skipped)} skipped)")
+
+    if out_bag is None:
+        predicted = sum(1 for _ in predictions())
+    else:
+        predicted = write_result_bag(out_bag, predictions(), ros_version=ros_version, storage=storage,
+                                     hand=pipeline.hand)
+    cloud_skips = sum(s.topic == cloud_topic for s in observations.skipped)
+    summary = (f"{predicted} of {observations.messages} messages predicted ({cloud_skips} skipped, {len(failed)} failed"
+               + (f", {len(observations.skipped) - cloud_skips} images skipped" if image_topic else "") + ")"
+               + (f" -> {out_bag}" if out_bag else ""))
+    (err_console if json_output else console).print(summary, markup=False, soft_wrap=True)
+
+
+def _bag_line(observation: Any, result: Any, json_output: bool) -> None:
+    """One line per predicted message: its JSON, or the best affordance and grasp."""
+    if json_output:
+        line = {"index": observation.index, "stamp_ns": observation.stamp_ns, "frame_id": observation.frame_id,
+                "image_stamp_ns": observation.image_stamp_ns, **result.to_dict()}
+        sys.stdout.write(json.dumps(_jsonable(line), allow_nan=False) + "\n")
+        sys.stdout.flush()
+        return
+    after = result.grasps.after
+    best = result.prediction.affordances[0] if result.prediction.affordances else ("-", float("nan"))
+    where = (" ".join(f"{v:.4f}" for v in after[0].pose.position_m) + " m") if after else "-"
+    console.print(f"message {observation.index} (stamp {observation.stamp_ns} ns, frame {observation.frame_id}): "
+                  f"{best[0]} {best[1]:.2f}, grasps {len(after)}, best at {where}", markup=False, soft_wrap=True)
