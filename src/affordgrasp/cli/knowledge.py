@@ -39,6 +39,27 @@ class ReasonerName(str, enum.Enum):
     tree = "tree"
 
 
+class ExecutorName(str, enum.Enum):
+    """Where per-item batch work runs (:mod:`affordgrasp.executors`)."""
+
+    local = "local"
+    process = "process"
+    ray = "ray"
+
+
+_EXECUTOR = typer.Option(ExecutorName.process, "--executor",
+                         help="Where the per-image work runs: this process, a process pool, or a Ray cluster.")
+_WORKERS = typer.Option(None, "--workers", min=1, help="Processes or Ray workers (default: one per CPU).")
+_RAY_ADDRESS = typer.Option(None, "--ray-address", metavar="ADDR",
+                            help="With --executor ray: the cluster to join (default: start a local one).")
+
+
+def _executor(name: ExecutorName, workers: int | None, ray_address: str | None) -> Any:
+    from affordgrasp.executors import make_executor
+
+    return make_executor(name.value, workers=workers, ray_address=ray_address)
+
+
 def _schema(value: str | None) -> Schema:
     """A schema file, or the name of one that ships with the package; the default without."""
     if value is None:
@@ -71,24 +92,28 @@ def train_attributes(
     schema_name: str = typer.Option(None, "--schema", help="Schema file or built-in schema name."),
     cache: Path = typer.Option(DEFAULT_CACHE, "--cache", file_okay=False, help="Feature cache folder."),
     split: str = typer.Option("train", "--split", help="Train on this split where the data set has one ('all': every image)."),
+    executor_name: ExecutorName = _EXECUTOR,
+    workers: int | None = _WORKERS,
+    ray_address: str | None = _RAY_ADDRESS,
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Train one calibrated head per attribute on frozen backbone features; save a versioned model."""
+    from affordgrasp.batch import BackboneSpec, image_features
     from affordgrasp.datasets.labelled import labelled_images
-    from affordgrasp.perception.backbone import CachedBackbone, EfficientNetLite0, FeatureCache
-    from affordgrasp.perception.training import extract_features, train_attribute_model
+    from affordgrasp.perception.training import train_attribute_model
 
     with reported_errors():
+        executor = _executor(executor_name, workers, ray_address)
         schema = _schema(schema_name)
         found = labelled_images(data_format.value, path)
         images = [i for i in found.images if split == "all" or i.split in (None, split)]
         if not images:
             raise DatasetError(f"expected labelled images in {path} (split {split!r}), found none")
-        backbone = CachedBackbone(EfficientNetLite0(), FeatureCache(cache))
+        backbone = BackboneSpec(cache)
         with progress_bar() as progress:
             task = progress.add_task("extracting features", total=len(images))
-            features, _ = extract_features(backbone, images,
-                                           progress=lambda done, total: progress.update(task, completed=done))
+            features, _ = image_features([i.image_path for i in images], backbone, executor=executor,
+                                         progress=lambda done, total: progress.update(task, completed=done))
         model = train_attribute_model(schema, images, features, backbone_name=backbone.name,
                                       training={"format": data_format.value, "path": str(path), "split": split})
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -257,9 +282,13 @@ def evaluate_kb_command(
     out: Path = typer.Option(Path("evaluation-results") / "kb", "--out", file_okay=False,
                              help="Folder for the tables (Markdown, CSV) and figures (PNG)."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    executor_name: ExecutorName = _EXECUTOR,
+    workers: int | None = _WORKERS,
+    ray_address: str | None = _RAY_ADDRESS,
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Per-attribute accuracy and affordance top-1/top-3, without and with environment (thesis 4.3)."""
+    from affordgrasp.batch import BackboneSpec, image_features
     from affordgrasp.cli.demo import built_dataset
     from affordgrasp.datasets.labelled import labelled_images
     from affordgrasp.evaluation.kb import (
@@ -269,19 +298,17 @@ def evaluate_kb_command(
         superquadric_fits,
     )
     from affordgrasp.evaluation.outputs import write_kb_outputs
-    from affordgrasp.perception.backbone import CachedBackbone, EfficientNetLite0, FeatureCache
-    from affordgrasp.perception.training import extract_features
 
     with reported_errors():
+        executor = _executor(executor_name, workers, ray_address)
         schema = default_schema()
         dataset = built_dataset(data, seed)
         by_path = {i.image_path: i for i in labelled_images("builtin", data).images}
         images = [by_path[v.rgb_path] for v in dataset.views]
-        backbone = CachedBackbone(EfficientNetLite0(), FeatureCache(cache))
         with progress_bar() as progress:
             update = _progress_callback(progress)
-            features, probs = extract_features(backbone, images,
-                                               progress=lambda d, t: update("extracting features", d, t))
+            features, probs = image_features([i.image_path for i in images], BackboneSpec(cache), executor=executor,
+                                             progress=lambda d, t: update("extracting features", d, t))
             fits = superquadric_fits(dataset, seed=seed, progress=update)
             result = evaluate_kb(schema, dataset, images, features, probs, fits, progress=update)
         written = write_kb_outputs(result, out)

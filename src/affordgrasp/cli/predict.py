@@ -17,7 +17,7 @@ from rich.text import Text
 from affordgrasp.cli._app import app
 from affordgrasp.cli._common import _jsonable, console, err_console, print_json, progress_bar, reported_errors
 from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load, _parse_point
-from affordgrasp.cli.knowledge import ReasonerName
+from affordgrasp.cli.knowledge import _RAY_ADDRESS, _WORKERS, ExecutorName, ReasonerName, _executor
 from affordgrasp.errors import AffordGraspError, CloudFormatError, DatasetError, InputError
 from affordgrasp.io.files import atomic_write
 
@@ -94,6 +94,11 @@ def predict_command(
     units: Units = _UNITS,
     viewpoint: str | None = _VIEWPOINT,
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
+    executor: ExecutorName = typer.Option(ExecutorName.process, "--executor",
+                                          help="With --batch: run the views in this process, a process pool (default, one "
+                                               "worker per CPU), or on Ray."),
+    workers: int = _WORKERS,
+    ray_address: str = _RAY_ADDRESS,
     json_output: bool = typer.Option(False, "--json", help="Print JSON (schema: affordgrasp/data/prediction.schema.json); with --bag one line per message."),
 ) -> None:
     """Attributes, ranked affordances with their explanation, and affordance-constrained grasp poses."""
@@ -106,6 +111,8 @@ def predict_command(
             raise InputError("expected --scene or --room, got both")
         if out is not None and batch is None:
             raise InputError("expected --out only with --batch")
+        if batch is None and (workers is not None or ray_address is not None):
+            raise InputError("expected --workers and --ray-address only with --batch")
         if plane is not None and no_plane:
             raise InputError("expected --plane or --no-plane, got both")
         if bag is None:
@@ -129,10 +136,13 @@ def predict_command(
             if cloud_topic is None:
                 raise InputError("expected --cloud-topic TOPIC with --bag, got none")
         ros_version = _out_bag_version(out_bag, ros, storage)
-        pipeline = _pipeline(kb_path, model_path, reasoner, hand, units, find_plane=not no_plane)
         if batch is not None:
-            _batch(pipeline, batch, out, room, seed, json_output)
+            from affordgrasp.batch import PipelineSpec
+
+            spec = PipelineSpec(kb_path=kb_path, model_path=model_path, reasoner=reasoner.value, hand=hand)
+            _batch(spec, _executor(executor, workers, ray_address), batch, out, room, seed, json_output)
             return
+        pipeline = _pipeline(kb_path, model_path, reasoner, hand, units, find_plane=not no_plane)
         if bag is not None:
             _bag(pipeline, bag, cloud_topic=cloud_topic, image_topic=image_topic, out_bag=out_bag,
                  ros_version=ros_version, storage=(storage or Storage.sqlite3).value, room=room,
@@ -191,37 +201,33 @@ def _print(payload: dict[str, Any]) -> None:
                   + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in payload["timings_s"].items()))
 
 
-def _batch(pipeline: Any, root: Path, out: Path | None, room: str | None, seed: int, json_output: bool) -> None:
-    from affordgrasp.datasets.builtin import load_builtin
+def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | None, seed: int,
+           json_output: bool) -> None:
+    from affordgrasp.batch import predict_views
 
-    dataset = load_builtin(root)
-    _check_room(pipeline, room)
-    lines, failed = [], []
     with progress_bar() as progress:
-        task = progress.add_task("predicting", total=len(dataset.views))
-        for view in dataset.views:
-            try:
-                cloud = view.load_cloud(frame="camera")
-                result = pipeline.predict(cloud.points_m, colors_rgb=cloud.colors_rgb, image=view.load_rgb(), room=room,
-                                          viewpoint=np.zeros(3), support_plane=view.table_plane(), frame_id="camera",
-                                          name=view.rgb_path.name, rng=np.random.default_rng(seed))
-                lines.append(json.dumps({"view": view.rgb_path.name, "object": view.object_name, **result.to_dict()},
-                                        allow_nan=False))
-            except AffordGraspError as exc:
-                failed.append({"view": view.rgb_path.name, "error": str(exc)})
-                err_console.print(f"warning: {view.rgb_path.name}: {exc}", markup=False, soft_wrap=True)
-            progress.advance(task)
+        task = progress.add_task("predicting", total=None)
+        results = predict_views(root, spec, executor=executor, room=room, seed=seed,
+                                progress=lambda done, total: progress.update(task, completed=done, total=total))
+    lines, failed = [], []
+    for result in results:
+        name = result.item.view.rgb_path.name
+        if result.error is None:
+            lines.append(json.dumps(result.value, allow_nan=False))
+        else:
+            failed.append({"view": name, "error": result.error})
+            err_console.print(f"warning: {name}: {result.error}", markup=False, soft_wrap=True)
     if not lines:
         raise DatasetError(f"expected at least one view of {root} to be predicted, got none ({len(failed)} failed)")
     if out is not None:
         text = "".join(line + "\n" for line in lines).encode()
         atomic_write(out, lambda stream: stream.write(text))
-    summary = {"views": len(dataset.views), "predicted": len(lines), "failed": failed,
+    summary = {"views": len(results), "predicted": len(lines), "failed": failed,
                "out": None if out is None else str(out)}
     if json_output:
         print_json(summary)
     else:
-        console.print(f"{len(lines)} of {len(dataset.views)} views predicted" + (f" -> {out}" if out else ""))
+        console.print(f"{len(lines)} of {len(results)} views predicted" + (f" -> {out}" if out else ""))
 
 
 def _check_room(pipeline: Any, room: str | None) -> None:

@@ -1,0 +1,486 @@
+"""Run one function over many items: in this process, on a local process pool, or on a Ray cluster.
+
+Every executor has one method, :meth:`Executor.map`, with the same contract:
+
+* ``fn`` is called once per item and the results come back in input order, one
+  :class:`ItemResult` per item;
+* an item whose call raises is reported with its input and the error (``"TypeName: message"``)
+  and the other items still run;
+* ``progress(done, total)``, if given, is called in the calling process after every finished
+  item, whichever worker ran it.
+
+Per-worker state
+----------------
+Batch work often needs heavy state -- a :class:`~affordgrasp.pipeline.Pipeline` holds a
+knowledge base and a torch network -- that should be built once per worker, not sent with
+every item. ``map`` takes it as a *setup*: a small picklable object with a ``build()`` method
+(e.g. :class:`~affordgrasp.batch.PipelineSpec`). The setup travels to each worker once; the
+worker calls ``setup.build()`` on the first item it runs and keeps the result for the rest of
+the ``map`` call, and ``fn`` is then called as ``fn(state, item)`` instead of ``fn(item)``::
+
+    @dataclass(frozen=True)
+    class TableSpec:                                # the setup: small, picklable
+        path: Path
+
+        def build(self) -> dict[str, float]:        # heavy: runs once per worker
+            return read_table(self.path)
+
+    def look_up(table: dict[str, float], key: str) -> float:   # top-level: workers import it
+        return table[key]
+
+    results = ProcessExecutor(workers=2).map(look_up, keys, setup=TableSpec(path))
+
+"Once per worker" is once per worker process and ``map`` call (the local executor builds it
+once per call, in the calling process); a worker that runs no item never builds it.
+A setup whose ``build()`` raises fails the whole ``map`` call: the exception is raised in the
+caller and the remaining items are cancelled, since no item could run without it.
+
+Workers
+-------
+:class:`LocalExecutor` runs everything in the calling thread. :class:`ProcessExecutor` starts
+a ``concurrent.futures`` process pool for each ``map`` call with the ``spawn`` (default) or
+``forkserver`` start method -- never ``fork``, which is unsafe once torch has started its
+threads. :class:`RayExecutor` starts one Ray actor per worker for each ``map`` call, each
+holding one CPU, and gathers results with ``ray.wait`` as they finish. Process and Ray workers
+limit torch, OpenMP and BLAS to one thread, so ``n`` workers use ``n`` cores; the local
+executor leaves the calling process's thread settings alone.
+
+``fn`` and ``setup`` must be importable by the workers: top-level functions and classes of an
+installed module. Items, setups and values cross to and from process workers through
+:mod:`pickle`, extended to read-only mappings (:class:`types.MappingProxyType`, which the
+library's frozen option classes hold); Ray serialises with its cloudpickle, so a module the
+Ray workers cannot import can be sent by value after
+``ray.cloudpickle.register_pickle_by_value(module)``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import copyreg
+import functools
+import io
+import logging
+import multiprocessing
+import os
+import pickle
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from importlib import util
+from types import MappingProxyType
+from typing import Any, Generic, Protocol, TypeVar
+
+from affordgrasp.errors import AffordGraspError, InputError
+
+__all__ = ["EXECUTORS", "Executor", "ItemResult", "LocalExecutor", "ProcessExecutor", "Progress", "RayExecutor",
+           "Setup", "make_executor"]
+
+logger = logging.getLogger(__name__)
+
+T = TypeVar("T")
+R = TypeVar("R")
+S = TypeVar("S", covariant=True)
+
+Progress = Callable[[int, int], None]
+"""Called as ``progress(done, total)`` after each finished item."""
+
+EXECUTORS = ("local", "process", "ray")
+"""Names :func:`make_executor` understands."""
+
+_START_METHODS = ("spawn", "forkserver")
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_RAY_INSTALL = "pip install 'affordgrasp[ray]'"
+
+
+@dataclass(frozen=True)
+class ItemResult(Generic[T, R]):
+    """The outcome of one item.
+
+    Attributes
+    ----------
+    item
+        The input, as given to ``map``.
+    value
+        What ``fn`` returned, or None when it raised.
+    error
+        None on success, else ``"TypeName: message"`` of the exception ``fn`` raised, or of
+        what kept it from running (an item that could not be sent, a worker that died).
+    """
+
+    item: T
+    value: R | None
+    error: str | None
+
+    @property
+    def ok(self) -> bool:
+        """Whether ``fn`` returned."""
+        return self.error is None
+
+
+class Setup(Protocol[S]):
+    """Per-worker state: a small picklable description whose ``build()`` makes the state."""
+
+    def build(self) -> S:
+        """The state ``fn`` receives as its first argument (called once per worker)."""
+        ...
+
+
+class Executor(Protocol):
+    """Runs ``fn`` over ``items`` (see the module docstring for the contract)."""
+
+    def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
+            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+        """One :class:`ItemResult` per item, in input order; ``fn(item)``, or
+        ``fn(setup.build(), item)`` with the state built once per worker."""
+        ...
+
+
+# -- what runs inside a worker ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Outcome:
+    """One call's outcome as a worker sends it back."""
+
+    value: Any = None
+    error: str | None = None
+    setup_error: BaseException | None = None
+
+
+_UNBUILT = object()
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+class _Worker:
+    """``fn`` and the setup of one worker; the setup is built on the first item."""
+
+    def __init__(self, fn: Callable[..., Any], setup: Setup[Any] | None) -> None:
+        self._fn = fn
+        self._setup = setup
+        self._state: Any = _UNBUILT
+
+    def run(self, item: Any) -> _Outcome:
+        if self._setup is not None and self._state is _UNBUILT:
+            try:
+                self._state = self._setup.build()
+            except Exception as exc:
+                return _Outcome(setup_error=exc)
+        try:
+            value = self._fn(item) if self._setup is None else self._fn(self._state, item)
+        except Exception as exc:
+            return _Outcome(error=_describe(exc))
+        return _Outcome(value=value)
+
+
+def _limit_threads() -> None:
+    """One thread for torch, OpenMP and BLAS in this (worker) process."""
+    # Libraries not loaded yet (torch, usually) read the variables when they load; threadpoolctl
+    # limits the ones numpy and scipy have already loaded.
+    for name in _THREAD_VARIABLES:
+        os.environ[name] = "1"
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def _restore_mapping(items: dict[Any, Any]) -> MappingProxyType[Any, Any]:
+    return MappingProxyType(items)
+
+
+def _reduce_mapping(mapping: MappingProxyType[Any, Any]) -> tuple[Any, ...]:
+    return _restore_mapping, (dict(mapping),)
+
+
+class _Pickler(pickle.Pickler):
+    """The standard pickler, also for read-only mappings."""
+
+    dispatch_table = {**copyreg.dispatch_table, MappingProxyType: _reduce_mapping}
+
+
+def _dumps(obj: Any) -> bytes:
+    buffer = io.BytesIO()
+    _Pickler(buffer, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
+    return buffer.getvalue()
+
+
+def _send(outcome: _Outcome) -> bytes:
+    """``outcome`` pickled, or a description of why it cannot be."""
+    try:
+        return _dumps(outcome)
+    except Exception as exc:
+        if outcome.setup_error is not None:
+            return _dumps(_Outcome(setup_error=AffordGraspError(_describe(outcome.setup_error))))
+        return _dumps(_Outcome(error=f"expected a picklable value, got {_describe(exc)}"))
+
+
+class _RemoteWorker:
+    """A worker in another process: ``fn`` and the setup arrive pickled and load on the first item.
+
+    Loading them there rather than on arrival lets a failure (a function the worker cannot
+    import) come back as a setup error with a plain message, instead of breaking the pool.
+    """
+
+    def __init__(self, payload: bytes) -> None:
+        _limit_threads()
+        self._payload = payload
+        self._worker: _Worker | None = None
+
+    def run(self, item: Any) -> _Outcome:
+        if self._worker is None:
+            try:
+                self._worker = _Worker(*pickle.loads(self._payload))
+            except Exception as exc:
+                return _Outcome(setup_error=InputError(
+                    f"expected a function and setup the workers can import, got {_describe(exc)}"))
+        return self._worker.run(item)
+
+
+_process_worker: _RemoteWorker | None = None
+
+
+def _start_process_worker(payload: bytes) -> None:
+    """Process-pool initializer: one worker per process."""
+    global _process_worker
+    _process_worker = _RemoteWorker(payload)
+
+
+def _run_in_process(payload: bytes) -> bytes:
+    assert _process_worker is not None, "the pool initializer sets the worker"
+    try:
+        item = pickle.loads(payload)
+    except Exception as exc:
+        return _send(_Outcome(error=f"expected an item the worker can unpickle, got {_describe(exc)}"))
+    return _send(_process_worker.run(item))
+
+
+# -- what runs in the caller -----------------------------------------------------------------------
+def _check_count(value: Any, what: str) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise InputError(f"expected {what} as an integer >= 1 or None, got {value!r}")
+
+
+class _Collector:
+    """Outcomes in input order, with the progress calls."""
+
+    def __init__(self, items: Sequence[Any], progress: Progress | None) -> None:
+        self.items = items
+        self.results: list[ItemResult[Any, Any] | None] = [None] * len(items)
+        self.done = 0
+        self._progress = progress
+
+    def add(self, index: int, outcome: _Outcome) -> None:
+        if outcome.setup_error is not None:
+            raise outcome.setup_error
+        self.results[index] = ItemResult(self.items[index], outcome.value, outcome.error)
+        self.done += 1
+        if self._progress is not None:
+            self._progress(self.done, len(self.items))
+
+    def fail(self, index: int, exc: BaseException) -> None:
+        self.add(index, _Outcome(error=_describe(exc)))
+
+    def collected(self) -> list[ItemResult[Any, Any]]:
+        assert all(r is not None for r in self.results), "every item has an outcome"
+        return list(self.results)  # type: ignore[arg-type]
+
+
+class LocalExecutor:
+    """Every item in the calling thread, one after the other; the setup is built once."""
+
+    def __repr__(self) -> str:
+        return "LocalExecutor()"
+
+    def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
+            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+        """See :class:`Executor`."""
+        todo = list(items)
+        collector = _Collector(todo, progress)
+        worker = _Worker(fn, setup)
+        for index, item in enumerate(todo):
+            collector.add(index, worker.run(item))
+        return collector.collected()
+
+
+class ProcessExecutor:
+    """A pool of ``workers`` processes on this machine, started for each ``map`` call.
+
+    Parameters
+    ----------
+    workers
+        Number of processes (default ``os.cpu_count()``); no more are started than there
+        are items.
+    start_method
+        ``"spawn"`` (default) or ``"forkserver"``; ``fork`` is refused, as torch's threads do
+        not survive it.
+
+    Notes
+    -----
+    Workers start by importing the calling program's main module, so a script that maps must
+    guard its entry point with ``if __name__ == "__main__":``. A worker that dies (a crash, the
+    out-of-memory killer) breaks a ``concurrent.futures`` pool: the items not finished by then
+    are reported with ``BrokenProcessPool``. Ray goes on with the workers it has left.
+    """
+
+    def __init__(self, workers: int | None = None, *, start_method: str = "spawn") -> None:
+        _check_count(workers, "workers")
+        if start_method not in _START_METHODS:
+            raise InputError(f"expected start_method in {', '.join(_START_METHODS)}, got {start_method!r}")
+        self.workers = workers if workers is not None else (os.cpu_count() or 1)
+        self.start_method = start_method
+
+    def __repr__(self) -> str:
+        return f"ProcessExecutor(workers={self.workers}, start_method={self.start_method!r})"
+
+    def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
+            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+        """See :class:`Executor`."""
+        todo = list(items)
+        collector = _Collector(todo, progress)
+        if not todo:
+            return []
+        try:
+            payload = _dumps((fn, setup))
+        except Exception as exc:
+            raise InputError(f"expected a top-level function and a picklable setup for the workers, "
+                             f"got {_describe(exc)}") from None
+        blobs: list[bytes | None] = []
+        for index, item in enumerate(todo):
+            try:
+                blobs.append(_dumps(item))
+            except Exception as exc:
+                blobs.append(None)
+                collector.fail(index, exc)
+        pool = concurrent.futures.ProcessPoolExecutor(
+            max_workers=min(self.workers, len(todo)), mp_context=multiprocessing.get_context(self.start_method),
+            initializer=_start_process_worker, initargs=(payload,))
+        try:
+            futures = {pool.submit(_run_in_process, blob): index
+                       for index, blob in enumerate(blobs) if blob is not None}
+            for future in concurrent.futures.as_completed(futures):
+                index = futures[future]
+                try:
+                    outcome = pickle.loads(future.result())
+                except Exception as exc:  # the transport failed: a worker died, say
+                    collector.fail(index, exc)
+                else:
+                    collector.add(index, outcome)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return collector.collected()
+
+
+@functools.cache
+def _ray_actor_class() -> Any:
+    import ray
+
+    return ray.remote(num_cpus=1)(_RemoteWorker)
+
+
+class RayExecutor:
+    """One Ray actor per worker, each holding one CPU, started for each ``map`` call.
+
+    Parameters
+    ----------
+    address
+        The cluster to connect to (``"auto"``, ``"ray://host:10001"``, ...); None starts a
+        local instance unless Ray is already initialised in this process (then that one is
+        used, whatever ``address`` says) or ``RAY_ADDRESS`` names one.
+    num_cpus
+        Workers to start (default: the cluster's CPUs), at most the cluster's CPUs and the
+        number of items; a local instance started here gets this many CPUs.
+
+    Notes
+    -----
+    Ray is imported on the first ``map`` call; an instance started then stays up for later
+    calls until ``ray.shutdown()`` or the end of the process. The workers import ``fn`` and
+    the setup, so affordgrasp (and the module defining ``fn``) must be installed on every node,
+    and files the items name must be readable there.
+    """
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
+        _check_count(num_cpus, "num_cpus")
+        if util.find_spec("ray") is None:
+            raise InputError(f"expected Ray installed for the ray executor ({_RAY_INSTALL}), got no module 'ray'")
+        self.address = address
+        self.num_cpus = num_cpus
+
+    def __repr__(self) -> str:
+        return f"RayExecutor(address={self.address!r}, num_cpus={self.num_cpus})"
+
+    def _workers(self, ray: Any, n_items: int) -> int:
+        if not ray.is_initialized():
+            local = self.address is None and "RAY_ADDRESS" not in os.environ
+            ray.init(address=self.address, num_cpus=self.num_cpus if local else None,
+                     include_dashboard=False if local else None, logging_level=logging.WARNING)
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        if cpus < 1:
+            raise InputError(f"expected a Ray cluster with CPUs, got {dict(ray.cluster_resources())}")
+        wanted = self.num_cpus if self.num_cpus is not None else cpus
+        if wanted > cpus:
+            logger.warning("%d Ray workers asked for, but the cluster has %d CPUs: using %d", wanted, cpus, cpus)
+        return min(wanted, cpus, n_items)
+
+    def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
+            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+        """See :class:`Executor`."""
+        import ray
+
+        todo = list(items)
+        collector = _Collector(todo, progress)
+        if not todo:
+            return []
+        try:
+            payload = ray.cloudpickle.dumps((fn, setup))
+        except Exception as exc:
+            raise InputError(f"expected a function and setup Ray can serialise, got {_describe(exc)}") from None
+        actor_class = _ray_actor_class()
+        actors: list[Any] = []
+        try:
+            actors += [actor_class.remote(payload) for _ in range(self._workers(ray, len(todo)))]
+            queue = iter(range(len(todo)))
+            # One call in flight per actor: the next item goes to whichever actor finishes first.
+            running = {actor.run.remote(todo[index]): (index, actor) for actor, index in zip(actors, queue)}
+            while running:
+                (ref,), _ = ray.wait(list(running), num_returns=1)
+                index, actor = running.pop(ref)
+                try:
+                    collector.add(index, ray.get(ref))
+                except ray.exceptions.RayActorError as exc:  # the worker died: go on with the others
+                    collector.fail(index, exc)
+                    actors.remove(actor)
+                    if not actors:
+                        for rest in queue:
+                            collector.fail(rest, exc)
+                    continue
+                except ray.exceptions.RayError as exc:
+                    collector.fail(index, exc)
+                following = next(queue, None)
+                if following is not None:
+                    running[actor.run.remote(todo[following])] = (following, actor)
+        finally:
+            for actor in actors:
+                ray.kill(actor)
+        return collector.collected()
+
+
+def make_executor(name: str, *, workers: int | None = None, ray_address: str | None = None) -> Executor:
+    """The executor called ``name`` (one of :data:`EXECUTORS`).
+
+    ``workers`` is the number of processes (``"process"``) or Ray workers (``"ray"``);
+    ``ray_address`` the Ray cluster to connect to. Options that do not apply to ``name`` are
+    refused rather than ignored.
+    """
+    if name not in EXECUTORS:
+        raise InputError(f"expected an executor in {', '.join(EXECUTORS)}, got {name!r}")
+    if name == "local" and workers is not None:
+        raise InputError(f"expected no worker count for the local executor, got {workers!r}")
+    if name != "ray" and ray_address is not None:
+        raise InputError(f"expected a Ray address only with the ray executor, got one with {name!r}")
+    if name == "local":
+        return LocalExecutor()
+    if name == "process":
+        return ProcessExecutor(workers)
+    return RayExecutor(ray_address, num_cpus=workers)
