@@ -352,3 +352,13 @@ def test_pybullet_prints_nothing(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout == "" and "b3Printf" not in result.stderr
+
+
+def test_a_process_pool_renders_the_same_bytes(small: BuiltinDataset, tmp_path: Path) -> None:
+    from affordgrasp.executors import ProcessExecutor
+
+    calls: list[tuple[int, int]] = []
+    pooled = build_builtin(tmp_path / "pooled", **SMALL, executor=ProcessExecutor(2),
+                           progress=lambda done, total: calls.append((done, total)))
+    assert _tree_bytes(pooled.root) == _tree_bytes(small.root)
+    assert calls[-1] == (8, 8)

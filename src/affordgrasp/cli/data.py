@@ -13,6 +13,7 @@ from rich.text import Text
 
 from affordgrasp.cli._app import app
 from affordgrasp.cli._common import console, print_json, progress_bar, reported_errors
+from affordgrasp.cli.knowledge import _EXECUTOR, _RAY_ADDRESS, _WORKERS, ExecutorName, _executor
 from affordgrasp.datasets._inspect import InspectReport
 
 data_app = typer.Typer(help="Build and inspect data sets on disk.", no_args_is_help=True)
@@ -103,6 +104,9 @@ def build(
                                       help="Scale of the Kinect depth-noise model; 0 = exact depth."),
     objects: str = typer.Option("", "--objects", metavar="NAMES",
                                 help="Comma-separated object names to render [default: all]."),
+    executor: ExecutorName = _EXECUTOR,
+    workers: int | None = _WORKERS,
+    ray_address: str | None = _RAY_ADDRESS,
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
 ) -> None:
     """Render the built-in data set (real meshes from installed packages, simulated RGB-D views).
@@ -115,7 +119,8 @@ def build(
     with reported_errors(), progress_bar() as bar:
         task = bar.add_task("rendering views", total=None)
         dataset = build_builtin(root, views=views, seed=seed, depth_noise=depth_noise, objects=names,
-                                progress=lambda done, total: bar.update(task, completed=done, total=total))
+                                progress=lambda done, total: bar.update(task, completed=done, total=total),
+                                executor=_executor(executor, workers, ray_address))
     summary = {"path": str(root), "objects": len(dataset.objects), "views": len(dataset.views),
                "size_bytes": disk_size_bytes(root), "seed": seed}
     if as_json:

@@ -446,6 +446,66 @@ def _view_done(root: Path, record: Any, digest: str) -> bool:
     return all(isinstance(rel, str) and (root / rel).is_file() for rel in record["files"].values())
 
 
+class _SceneSetup:
+    """Per worker: one PyBullet scene, kept open for every object the worker renders."""
+
+    def build(self) -> Any:
+        from affordgrasp.datasets._render import TabletopScene  # needs pybullet
+
+        return TabletopScene().__enter__()
+
+
+@dataclass(frozen=True)
+class _ObjectJob:
+    """Renders every view of one object into ``root``; views already done are kept."""
+
+    root: Path
+    seed: int
+    views: int
+    elevations: tuple[float, ...]
+    intrinsics: CameraIntrinsics
+    noise: DepthNoiseModel
+    digest: str
+
+    def __call__(self, scene: Any, asset: ObjectAsset,
+                 on_view: Callable[[], None] | None = None) -> list[dict[str, Any]]:
+        folder = self.root / asset.name
+        _make_dir(folder, parents=False)
+        # Streams keyed by the object's name: its views do not depend on the other objects.
+        key = _name_key(asset.name)
+        object_rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(key,)))
+        step = 360.0 / self.views
+        offset = float(object_rng.uniform(0.0, step))
+        placed = None
+        records = []
+        try:
+            for e_index, elevation in enumerate(self.elevations):
+                for k in range(self.views):
+                    stem = _stem(asset.name, elevation, k)
+                    view_json = folder / f"{stem}_view.json"
+                    record = _read_view_record(view_json)
+                    if not _view_done(self.root, record, self.digest):
+                        if placed is None:
+                            placed = scene.place(asset)
+                        view_rng = np.random.default_rng(
+                            np.random.SeedSequence(self.seed, spawn_key=(key, e_index * self.views + k)))
+                        record = _render_view(scene, placed, asset, self.root, stem, elevation, k,
+                                              offset + k * step, self.intrinsics, self.noise, view_rng)
+                        record["digest"] = self.digest
+                        _write_bytes(view_json, _json_bytes(record))
+                    records.append(record)
+                    if on_view is not None:
+                        on_view()
+        finally:
+            if placed is not None:
+                scene.remove(placed)
+        return records
+
+
+def _object_entry(asset: ObjectAsset) -> dict[str, Any]:
+    return {**asset.to_dict(), "object2table": placement_pose(asset).object2table.tolist()}
+
+
 def build_builtin(
     out_dir: str | Path = DEFAULT_DIR,
     *,
@@ -456,6 +516,7 @@ def build_builtin(
     objects: Sequence[str] | None = None,
     resolution_scale: float = 1.0,
     progress: Progress | None = None,
+    executor: Any | None = None,
 ) -> BuiltinDataset:
     """Render the built-in data set into ``out_dir`` (see the module docstring for the layout).
 
@@ -478,7 +539,12 @@ def build_builtin(
     resolution_scale
         Image resolution relative to 640 x 480 (intrinsics scale with it).
     progress
-        Called as ``progress(done, total)`` after each view.
+        Called as ``progress(done, total)`` in views: after each view, or after each object
+        with an executor.
+    executor
+        An :mod:`affordgrasp.executors` executor that renders the objects in parallel, one
+        PyBullet scene per worker; None renders them here, one after the other. The files do
+        not depend on it.
 
     Returns
     -------
@@ -515,41 +581,33 @@ def build_builtin(
             progress(total, total)
         return done
     digest = _canonical_digest(build)
+    job = _ObjectJob(root, seed, views, elevations, intrinsics, noise, digest)
     records: list[dict[str, Any]] = []
     objects_out: dict[str, Any] = {}
-    count = 0
-    with TabletopScene() as scene:
-        for asset in selected:
-            folder = root / asset.name
-            _make_dir(folder, parents=False)
-            # Streams keyed by the object's name: its views do not depend on the other objects.
-            key = _name_key(asset.name)
-            object_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
-            step = 360.0 / views
-            offset = float(object_rng.uniform(0.0, step))
-            placed = None
-            for e_index, elevation in enumerate(elevations):
-                for k in range(views):
-                    stem = _stem(asset.name, elevation, k)
-                    view_json = folder / f"{stem}_view.json"
-                    record = _read_view_record(view_json)
-                    if not _view_done(root, record, digest):
-                        if placed is None:
-                            placed = scene.place(asset)
-                        view_rng = np.random.default_rng(
-                            np.random.SeedSequence(seed, spawn_key=(key, e_index * views + k)))
-                        record = _render_view(scene, placed, asset, root, stem, elevation, k, offset + k * step,
-                                              intrinsics, noise, view_rng)
-                        record["digest"] = digest
-                        _write_bytes(view_json, _json_bytes(record))
-                    records.append(record)
-                    count += 1
-                    if progress is not None:
-                        progress(count, total)
-            objects_out[asset.name] = {**asset.to_dict(),
-                                       "object2table": placement_pose(asset).object2table.tolist()}
-            if placed is not None:
-                scene.remove(placed)
+    per_object = len(elevations) * views
+    if executor is None:
+        count = 0
+
+        def one_more() -> None:
+            nonlocal count
+            count += 1
+            if progress is not None:
+                progress(count, total)
+
+        with TabletopScene() as scene:
+            for asset in selected:
+                records += job(scene, asset, one_more)
+                objects_out[asset.name] = _object_entry(asset)
+    else:
+        def advance(done: int, _: int) -> None:
+            if progress is not None:
+                progress(done * per_object, total)
+
+        for result in executor.map(job, selected, setup=_SceneSetup(), progress=advance):
+            if result.error is not None:
+                raise DatasetError(f"{result.item.name}: expected its views rendered, got {result.error}")
+            records += result.value
+            objects_out[result.item.name] = _object_entry(result.item)
     index = {"build": build, "objects": objects_out, "views": records}
     _write_bytes(root / _INDEX, _json_bytes(index))
     (root / _BUILD).unlink(missing_ok=True)
