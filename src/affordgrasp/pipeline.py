@@ -397,7 +397,7 @@ PREDICTION_VERSION = 1
 def _pipeline_preprocess() -> PreprocessOptions:
     # A few thousand points describe one object for fitting and grasping; more only cost time,
     # so large clouds are thinned before the plane and outlier steps too.
-    return PreprocessOptions(max_points=4000, presample_points=8000, ransac_score_points=2000)
+    return PreprocessOptions(max_points=4000, presample_points=6000, ransac_score_points=2000)
 
 
 def _pipeline_fit() -> FitOptions:
