@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from affordgrasp.cli import app
+from tests.datasets.fixtures import write_washington
 
 runner = CliRunner()
 
@@ -153,11 +155,12 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
     assert model.is_file() and any(cache.iterdir())
 
     out = tmp_path / "results"
-    result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache), "--out", str(out),
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache", str(cache), "--out", str(out),
                                  "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["test_views"] == 4 and report["objects"] == {"train": 3, "test": 2}
+    assert report["held_out"] == ["domino", "lemon"]
     conditions = {(r["environment"], r["reasoner"]) for r in report["affordance"]}
     assert conditions == {(c, r) for c in ("none", "head", "room") for r in ("bayes", "tree")}
     assert all(0.0 <= r["top1"] <= r["top3"] <= 1.0 for r in report["affordance"])
@@ -169,9 +172,39 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
     assert "| shape |" in (out / "table_4_2_attributes.md").read_text()
     zero_shot = (out / "table_5_2_zero_shot.md").read_text()
     assert "| lemon |" in zero_shot and "| domino |" in zero_shot and "81.3 %" in zero_shot
-    result = runner.invoke(app, ["evaluate", "kb", "--data", str(small_builtin), "--cache", str(cache),
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache", str(cache),
                                  "--out", str(out)])
     assert result.exit_code == 0 and "room named" in result.stdout
+
+
+def test_evaluate_kb_on_washington_holds_out_instance_1_of_every_category(tmp_path):
+    # Three categories that differ in every attribute, so that every fold's heads see two classes.
+    categories = ("apple", "cap", "marker")
+    write_washington(tmp_path, rng=np.random.default_rng(0), categories=categories, instances=2, videos=(1,),
+                     frames=3, shape=(24, 24), with_pcd=False)
+    out = tmp_path / "results"
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "washington", str(tmp_path), "--cache",
+                                 str(tmp_path / "cache"), "--out", str(out), "--executor", "local", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["held_out"] == ["apple_1", "cap_1", "marker_1"]
+    assert report["objects"] == {"train": 3, "test": 3} and report["test_views"] == 9
+    assert set(report["attribute_accuracy"]) == {"shape", "texture", "category", "environment"}
+    assert "superquadric" not in report["attribute_accuracy"]["shape"]
+    assert {(r["environment"], r["reasoner"]) for r in report["affordance"]} == {
+        (c, r) for c in ("none", "head", "room") for r in ("bayes", "tree")}
+    assert all(r["n"] == 9 and 0.0 <= r["top1"] <= r["top3"] <= 1.0 for r in report["affordance"])
+    # The held-out cap's annotated affordance (to_wear) is the row of all its views in the confusion.
+    confusion = np.array(report["confusion"]["room/bayes"])
+    assert confusion.sum() == 9 and confusion[report["affordances"].index("to_wear")].sum() == 3
+    zero_shot = (out / "table_5_2_zero_shot.md").read_text()
+    assert "| cap_1 |" in zero_shot and "| apple_2 |" not in zero_shot
+
+
+def test_evaluate_kb_on_washington_needs_a_folder(tmp_path):
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "washington", "--out", str(tmp_path / "results")])
+    assert result.exit_code == 3 and "Washington" in result.stderr
+    assert not (tmp_path / "results").exists()
 
 
 def test_train_rejects_a_folder_without_images(tmp_path):

@@ -34,6 +34,11 @@ class TrainFormat(str, enum.Enum):
     mit67 = "mit67"
 
 
+class EvaluationFormat(str, enum.Enum):
+    builtin = "builtin"
+    washington = "washington"
+
+
 class ReasonerName(str, enum.Enum):
     bayes = "bayes"
     tree = "tree"
@@ -277,7 +282,9 @@ def kb_query(
 # -- evaluate kb ------------------------------------------------------------------------------------
 @evaluate_app.command("kb")
 def evaluate_kb_command(
-    data: Path = typer.Option(Path(DEFAULT_DIR), "--data", file_okay=False, help="Built-in data set folder (built when absent)."),
+    data_format: EvaluationFormat = typer.Option(EvaluationFormat.builtin, "--data", help="Layout of the data set."),
+    path: Path = typer.Argument(None, file_okay=False,
+                                help="The data set's folder (default: the built-in one, built when absent)."),
     cache: Path = typer.Option(DEFAULT_CACHE, "--cache", file_okay=False, help="Feature cache folder."),
     out: Path = typer.Option(Path("evaluation-results") / "kb", "--out", file_okay=False,
                              help="Folder for the tables (Markdown, CSV) and figures (PNG)."),
@@ -287,7 +294,11 @@ def evaluate_kb_command(
     ray_address: str | None = _RAY_ADDRESS,
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
-    """Per-attribute accuracy and affordance top-1/top-3, without and with environment (thesis 4.3)."""
+    """Per-attribute accuracy and affordance top-1/top-3, without and with environment (thesis 4.3).
+
+    Built-in: its annotated test objects are held out.
+    Washington RGB-D Object: instance 1 of every category is held out, without superquadric fits.
+    """
     from affordgrasp.batch import BackboneSpec, image_features
     from affordgrasp.cli.demo import built_dataset
     from affordgrasp.datasets.labelled import labelled_images
@@ -295,6 +306,8 @@ def evaluate_kb_command(
         THESIS_AFFORDANCE_ACCURACY,
         THESIS_ATTRIBUTE_ACCURACY,
         evaluate_kb,
+        items_from_builtin,
+        items_from_washington,
         superquadric_fits,
     )
     from affordgrasp.evaluation.outputs import write_kb_outputs
@@ -302,15 +315,28 @@ def evaluate_kb_command(
     with reported_errors():
         executor = _executor(executor_name, workers, ray_address)
         schema = default_schema()
-        dataset = built_dataset(data, seed)
-        by_path = {i.image_path: i for i in labelled_images("builtin", data).images}
-        images = [by_path[v.rgb_path] for v in dataset.views]
+        if data_format is EvaluationFormat.builtin:
+            data = Path(DEFAULT_DIR) if path is None else path
+            dataset = built_dataset(data, seed)
+            by_path = {i.image_path: i for i in labelled_images("builtin", data).images}
+            images = [by_path[v.rgb_path] for v in dataset.views]
+            items = items_from_builtin(dataset)
+        else:
+            if path is None:
+                raise InputError("expected the Washington RGB-D Object folder after --data washington, got none")
+            found = labelled_images("washington", path)
+            if found.skipped:
+                err_console.print(f"{len(found.skipped)} Washington item(s) skipped (`affordgrasp data inspect` lists them)")
+            images = list(found.images)
+            items = items_from_washington(found)
         with progress_bar() as progress:
             update = _progress_callback(progress)
             features, probs = image_features([i.image_path for i in images], BackboneSpec(cache), executor=executor,
                                              progress=lambda d, t: update("extracting features", d, t))
-            fits = superquadric_fits(dataset, seed=seed, progress=update)
-            result = evaluate_kb(schema, dataset, images, features, probs, fits, progress=update)
+            # Washington frames are not fitted: their shape has no superquadric source.
+            fits = (superquadric_fits(dataset, seed=seed, progress=update)
+                    if data_format is EvaluationFormat.builtin else [None] * len(items))
+            result = evaluate_kb(schema, items, images, features, probs, fits, progress=update)
         written = write_kb_outputs(result, out)
     if json_output:
         print_json({**result.to_dict(), "files": {k: str(v) for k, v in written.items()}})

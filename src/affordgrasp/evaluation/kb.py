@@ -1,11 +1,15 @@
-"""Attribute accuracy and knowledge-base affordance accuracy on the built-in held-out objects.
+"""Attribute accuracy and knowledge-base affordance accuracy on held-out objects.
 
-The experiment of thesis 4.3 (table 4.2, figure 4.8) on the built-in data set:
+The experiment of thesis 4.3 (table 4.2, figure 4.8), on the views of a data set turned into
+:class:`EvaluationItem` records: the built-in set (:func:`items_from_builtin`, its annotated
+``train`` / ``test`` objects) or Washington RGB-D Object (:func:`items_from_washington`, one
+instance of every category held out, the leave-one-instance-out protocol of the thesis):
 
 1. Backbone features of every view's RGB crop; one head per attribute trained on the views
    of the ``train`` objects (folds grouped by object).
 2. Each view's attributes: head posteriors fused with the label-free sources (shape from the
-   superquadric fitted to the view's cloud, category from the ImageNet classes).
+   superquadric fitted to the view's cloud where there is one, category from the ImageNet
+   classes).
 3. The knowledge base learns from the training views' posteriors -- out-of-fold, from heads
    that never saw the object, so that it learns what held-out posteriors look like -- and
    their annotated affordances, then predicts the ``test`` views.
@@ -30,8 +34,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from affordgrasp.datasets.builtin import BuiltinDataset, BuiltinView
-from affordgrasp.datasets.labelled import LabelledImage
+from affordgrasp.datasets._assets import ObjectAnnotation
+from affordgrasp.datasets.builtin import BuiltinDataset
+from affordgrasp.datasets.labelled import LabelledImage, LabelledImageSet, washington_attributes
 from affordgrasp.errors import AffordGraspError, DatasetError
 from affordgrasp.geometry.fitting import SuperquadricFit
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
@@ -43,7 +48,8 @@ from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptio
 from affordgrasp.perception.sources import environment_from_room
 from affordgrasp.perception.training import train_attribute_model
 
-__all__ = ["ENVIRONMENT_CONDITIONS", "KBEvaluation", "AffordanceScore", "ViewResult", "evaluate_kb"]
+__all__ = ["ENVIRONMENT_CONDITIONS", "EvaluationItem", "KBEvaluation", "AffordanceScore", "ViewResult", "evaluate_kb",
+           "items_from_builtin", "items_from_washington", "superquadric_fits"]
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +58,62 @@ ENVIRONMENT_CONDITIONS = ("none", "head", "room")
 THESIS_ATTRIBUTE_ACCURACY = {"shape": 0.9571, "texture": 0.9883, "category": 0.9991, "environment": 0.7650}
 THESIS_AFFORDANCE_ACCURACY = {"none": 0.9257, "with": 0.9681}
 Progress = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class EvaluationItem:
+    """One view to evaluate: its name, its object, and what a person says about the object.
+
+    Attributes
+    ----------
+    name : str
+        The view's image file name (``"mug_e30_00_crop.png"``, ``"apple_1_1_1_crop.png"``).
+    group : str
+        The object the view shows; folds never split an object's views.
+    truth : ObjectAnnotation
+        The object's annotation; its ``split`` (``"train"`` or ``"test"``) is the view's.
+    """
+
+    name: str
+    group: str
+    truth: ObjectAnnotation
+
+    @property
+    def split(self) -> str:
+        return self.truth.split
+
+
+def items_from_builtin(dataset: BuiltinDataset) -> tuple[EvaluationItem, ...]:
+    """One item per view of ``dataset`` (in its order), with the object's annotation and split."""
+    return tuple(EvaluationItem(v.rgb_path.name, v.object_name, v.annotation) for v in dataset.views)
+
+
+def items_from_washington(labelled: LabelledImageSet, *, test_instance: int = 1) -> tuple[EvaluationItem, ...]:
+    """One item per Washington image of ``labelled`` (in its order), leave-one-instance-out.
+
+    The views of instance ``test_instance`` of every category (``"apple_1"`` for the default)
+    are ``test``, the other instances ``train``. The annotation is the category's row of
+    :func:`~affordgrasp.datasets.labelled.washington_attributes`.
+
+    Raises
+    ------
+    DatasetError
+        An image whose group is not ``<category>_<instance>`` of a category of the table.
+    """
+    table = washington_attributes()
+    items = []
+    for image in labelled.images:
+        category, _, instance = image.group.rpartition("_")
+        row = table.get(category)
+        if row is None or not instance.isdigit():
+            raise DatasetError(f"{image.image_path}: expected the group <category>_<instance> of a category of "
+                               f"the Washington attribute table, got {image.group!r}")
+        truth = ObjectAnnotation(shape=row["shape"], texture=row["texture"], category=row["category"],
+                                 environments=(row["environment_1"], row["environment_2"]),
+                                 affordances=tuple(row["affordances"].split(";")),
+                                 split="test" if int(instance) == test_instance else "train")
+        items.append(EvaluationItem(image.image_path.name, image.group, truth))
+    return tuple(items)
 
 
 @dataclass(frozen=True)
@@ -85,6 +147,7 @@ class KBEvaluation:
     confusion : Mapping[(condition, reasoner), (n_aff, n_aff) int]
         Rows: the object's first affordance; columns: the predicted best one (schema order).
     views : tuple of ViewResult
+        The held-out views, in item order.
     n_train_objects, n_test_objects, n_test_views : int
     """
 
@@ -103,6 +166,7 @@ class KBEvaluation:
     def to_dict(self) -> dict[str, Any]:
         return {
             "objects": {"train": self.n_train_objects, "test": self.n_test_objects},
+            "held_out": sorted({v.object_name for v in self.views}),
             "test_views": self.n_test_views,
             "attribute_accuracy": {a: {s: round(v, 4) for s, v in by.items()} for a, by in self.attribute_accuracy.items()},
             "thesis_attribute_accuracy": THESIS_ATTRIBUTE_ACCURACY,
@@ -138,14 +202,14 @@ def _observation(schema: Schema, posteriors: Mapping[str, Mapping[str, Attribute
     return Observation(chosen, name)
 
 
-def _truth_correct(attribute: str, best: str, view: BuiltinView) -> bool:
-    annotation = view.annotation
+def _truth_correct(attribute: str, best: str, item: EvaluationItem) -> bool:
+    annotation = item.truth
     if attribute == "environment":
         return best in annotation.environments
     return best == getattr(annotation, attribute)
 
 
-def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[LabelledImage],
+def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequence[LabelledImage],
                 features: NDArray[np.floating], imagenet_probs: NDArray[np.floating] | None,
                 fits: Sequence[SuperquadricFit | None], *, folds: int = 3,
                 head_options: HeadOptions = HeadOptions(), options: PerceptionOptions = PerceptionOptions(),
@@ -153,19 +217,19 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
     """Run the experiment above.
 
     ``images``, ``features``, ``imagenet_probs`` and ``fits`` (the superquadric fitted to each
-    view's cloud, None where the fit failed) are row for row over ``dataset.views``.
+    view's cloud, None where the fit failed or the view has no cloud: then shape has no
+    superquadric source) are row for row over ``items``.
     """
     from sklearn.model_selection import GroupKFold
 
-    views = dataset.views
-    if not (len(images) == len(features) == len(fits) == len(views)):
-        raise DatasetError(f"expected one image, feature row and fit per view ({len(views)}), got "
+    if not (len(images) == len(features) == len(fits) == len(items)):
+        raise DatasetError(f"expected one image, feature row and fit per item ({len(items)}), got "
                            f"{len(images)}, {len(features)}, {len(fits)}")
-    train = np.array([v.annotation.split == "train" for v in views])
+    train = np.array([v.split == "train" for v in items], dtype=bool)
     test = ~train
     if not train.any() or not test.any():
         raise DatasetError("expected views of both train and test objects, got only one split")
-    groups = np.array([v.object_name for v in views])
+    groups = np.array([v.group for v in items])
 
     def report(stage: str, done: int, total: int) -> None:
         if progress is not None:
@@ -180,12 +244,12 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
         return None if imagenet_probs is None else imagenet_probs[i]
 
     # Out-of-fold posteriors for the training views, test posteriors from heads on all of train.
-    posteriors: list[dict[str, dict[str, AttributePosterior]] | None] = [None] * len(views)
+    posteriors: list[dict[str, dict[str, AttributePosterior]] | None] = [None] * len(items)
     train_idx = np.flatnonzero(train)
     n_folds = min(folds, len(set(groups[train])))
     splits = list(GroupKFold(n_splits=n_folds).split(train_idx, groups=groups[train_idx]))
     for k, (fit_rows, held_rows) in enumerate(splits):
-        rows = np.zeros(len(views), bool)
+        rows = np.zeros(len(items), bool)
         rows[train_idx[fit_rows]] = True
         fold_perceiver = perceiver(rows)
         for i in train_idx[held_rows]:
@@ -201,7 +265,7 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
     for attribute in schema.attributes:
         sources = sorted({s for i in test_idx for s in posteriors[i].get(attribute.name, {})})
         for source in sources:
-            hits = [_truth_correct(attribute.name, posteriors[i][attribute.name][source].best, views[i])
+            hits = [_truth_correct(attribute.name, posteriors[i][attribute.name][source].best, items[i])
                     for i in test_idx if source in posteriors[i].get(attribute.name, {})]
             accuracy.setdefault(attribute.name, {})[source] = float(np.mean(hits))
 
@@ -209,33 +273,32 @@ def evaluate_kb(schema: Schema, dataset: BuiltinDataset, images: Sequence[Labell
     ranked: dict[int, dict[tuple[str, str], tuple[tuple[str, float], ...]]] = {int(i): {} for i in test_idx}
     observations: dict[int, Observation] = {}
     for c, condition in enumerate(ENVIRONMENT_CONDITIONS):
-        training = [LabelledObservation(_observation(schema, posteriors[i], condition, views[i].annotation.environments[0],
-                                                     views[i].rgb_path.name),
-                                        {z: 1.0 for z in views[i].annotation.affordances}) for i in train_idx]
+        training = [LabelledObservation(_observation(schema, posteriors[i], condition, items[i].truth.environments[0],
+                                                     items[i].name),
+                                        {z: 1.0 for z in items[i].truth.affordances}) for i in train_idx]
         kb = KnowledgeBase(schema).fit(training)
         for reasoner in REASONERS:
             top1, top3 = [], []
             matrix = np.zeros((len(schema.affordances),) * 2, dtype=np.int64)
             for i in test_idx:
-                view = views[i]
-                observation = _observation(schema, posteriors[i], condition, view.annotation.environments[0],
-                                           view.rgb_path.name)
+                item = items[i]
+                observation = _observation(schema, posteriors[i], condition, item.truth.environments[0], item.name)
                 if condition == "head":
                     observations[int(i)] = observation
                 prediction = kb.predict(observation, reasoner=reasoner)
                 names = [a for a, _ in prediction.affordances]
-                truth = set(view.annotation.affordances)
+                truth = set(item.truth.affordances)
                 top1.append(names[0] in truth)
                 top3.append(bool(truth & set(names[:3])))
-                matrix[schema.affordance_index(view.annotation.affordances[0]), schema.affordance_index(names[0])] += 1
+                matrix[schema.affordance_index(item.truth.affordances[0]), schema.affordance_index(names[0])] += 1
                 ranked[int(i)][(condition, reasoner)] = prediction.affordances
             scores.append(AffordanceScore(condition, reasoner, float(np.mean(top1)), float(np.mean(top3)), len(top1)))
             confusion[(condition, reasoner)] = matrix
         report("knowledge base", c + 1, len(ENVIRONMENT_CONDITIONS))
 
     results = tuple(
-        ViewResult(views[i].rgb_path.name, views[i].object_name, views[i].annotation.to_dict(), observations[int(i)],
-                   ranked[int(i)]) for i in test_idx)
+        ViewResult(items[i].name, items[i].group, items[i].truth.to_dict(), observations[int(i)], ranked[int(i)])
+        for i in test_idx)
     return KBEvaluation(schema, accuracy, tuple(scores), confusion, results,
                         n_train_objects=len(set(groups[train])), n_test_objects=len(set(groups[test])),
                         n_test_views=len(test_idx))
