@@ -33,9 +33,10 @@ from affordgrasp.errors import DatasetError, InputError, UnknownLabelError
 from affordgrasp.executors import Executor, ItemResult, Progress
 from affordgrasp.knowledge.kb import REASONERS
 from affordgrasp.perception.backbone import Backbone, BackboneOutput, EfficientNetLite0
-from affordgrasp.pipeline import Pipeline, PipelineOptions
+from affordgrasp.pipeline import Pipeline, PipelineOptions, PredictionResult
 
-__all__ = ["BackboneSpec", "PipelineSpec", "ViewItem", "image_features", "predict_view", "predict_views", "view_rng"]
+__all__ = ["BackboneSpec", "PipelineSpec", "ViewItem", "image_features", "predict_builtin_view", "predict_view",
+           "predict_views", "view_rng"]
 
 
 def _absolute(path: str | Path | None) -> Path | None:
@@ -106,29 +107,35 @@ def view_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
 
 
+def predict_builtin_view(pipeline: Pipeline, view: BuiltinView, *, room: str | None, name: str,
+                         rng: np.random.Generator) -> PredictionResult:
+    """The pipeline on one built-in view: its cloud in the camera frame (the camera at the
+    origin), its crop, its table plane; poses in frame ``"camera"``."""
+    cloud = view.load_cloud(frame="camera")
+    return pipeline.predict(cloud.points_m, colors_rgb=cloud.colors_rgb, image=view.load_rgb(), room=room,
+                            viewpoint=np.zeros(3), support_plane=view.table_plane(), frame_id="camera",
+                            name=name, rng=rng)
+
+
 def predict_view(pipeline: Pipeline, item: ViewItem, *, room: str | None = None, seed: int = 0) -> dict[str, Any]:
-    """The pipeline on one view: its cloud in the camera frame, its crop, its table plane.
+    """:func:`predict_builtin_view` on one item, named by its crop's file name.
 
     Returns the JSON-ready :meth:`~affordgrasp.pipeline.PredictionResult.to_dict` with
     ``"view"`` (the crop's file name) and ``"object"`` in front.
     """
     view = item.view
-    cloud = view.load_cloud(frame="camera")
-    result = pipeline.predict(cloud.points_m, colors_rgb=cloud.colors_rgb, image=view.load_rgb(), room=room,
-                              viewpoint=np.zeros(3), support_plane=view.table_plane(), frame_id="camera",
-                              name=view.rgb_path.name, rng=view_rng(seed, item.index))
+    result = predict_builtin_view(pipeline, view, room=room, name=view.rgb_path.name, rng=view_rng(seed, item.index))
     return {"view": view.rgb_path.name, "object": view.object_name, **result.to_dict()}
 
 
 def _check_room(spec: PipelineSpec, room: str) -> None:
-    """Fail once for an unknown room rather than once per view."""
+    """Fail once for an unknown room rather than once per view (the schema is read, the
+    knowledge base is not relearnt: every worker does that)."""
     from affordgrasp.knowledge.schema import default_schema
-    from affordgrasp.knowledge.store import load_kb
-    from affordgrasp.perception.sources import environment_from_room
+    from affordgrasp.knowledge.store import load_schema
+    from affordgrasp.perception.sources import check_room
 
-    schema = default_schema() if spec.kb_path is None else load_kb(spec.kb_path).schema
-    if "environment" in schema.attribute_names:
-        environment_from_room(schema.attribute("environment"), room)
+    check_room(default_schema() if spec.kb_path is None else load_schema(spec.kb_path), room)
 
 
 def predict_views(dataset_root: str | Path, spec: PipelineSpec, *, executor: Executor, room: str | None = None,

@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from affordgrasp.datasets.builtin import BuiltinDataset, BuiltinView
+from affordgrasp.batch import predict_builtin_view
+from affordgrasp.datasets.builtin import BuiltinDataset
 from affordgrasp.datasets.labelled import labelled_images
 from affordgrasp.errors import DatasetError
 from affordgrasp.geometry.hand import HandProfile, hand_superquadric
@@ -156,13 +157,6 @@ def report_object(result: PredictionResult, *, rgb: np.ndarray | None, hand: Han
         notes=(result.grasps.reason, *notes))
 
 
-def _predict(pipeline: Pipeline, view: BuiltinView, *, room: str | None, seed: int) -> PredictionResult:
-    cloud = view.load_cloud(frame="camera")
-    return pipeline.predict(cloud.points_m, colors_rgb=cloud.colors_rgb, image=view.load_rgb(), room=room,
-                            viewpoint=np.zeros(3), support_plane=view.table_plane(), frame_id="camera",
-                            name=view.object_name, rng=np.random.default_rng(seed))
-
-
 def run_demo(dataset: BuiltinDataset, out_dir: Path, *, models_dir: Path, cache_dir: Path, seed: int = 0,
              progress: Progress | None = None) -> DemoSummary:
     """Train (or reuse) the models, run the pipeline on the held-out views, write the report."""
@@ -177,8 +171,10 @@ def run_demo(dataset: BuiltinDataset, out_dir: Path, *, models_dir: Path, cache_
     outcomes, shown = [], []
     for k, view in enumerate(views):
         room = view.annotation.environments[0]
-        with_room = _predict(pipeline, view, room=room, seed=seed)
-        without = _predict(pipeline, view, room=None, seed=seed)
+        with_room = predict_builtin_view(pipeline, view, room=room, name=view.object_name,
+                                         rng=np.random.default_rng(seed))
+        without = predict_builtin_view(pipeline, view, room=None, name=view.object_name,
+                                       rng=np.random.default_rng(seed))
         top = with_room.grasps.after[0] if with_room.grasps.after else None
         # Judged against the annotation: a container the reasoner missed is held wherever.
         meant = "to_contain" in view.annotation.affordances

@@ -33,7 +33,7 @@ from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.perception.backbone import Backbone
 from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
-from affordgrasp.perception.sources import environment_from_room
+from affordgrasp.perception.sources import check_room
 
 __all__ = ["ConstrainedGrasps", "FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PredictionResult",
            "RankedRegion", "ScoringOptions", "constrained_grasps", "fit_cloud", "plan_grasps"]
@@ -527,8 +527,7 @@ class Pipeline:
         start = time.perf_counter()
         if scene is not None and room is not None:
             raise InputError("expected a scene image or a room name, got both")
-        if room is not None and "environment" in self.kb.schema.attribute_names:
-            environment_from_room(self.kb.schema.attribute("environment"), room)  # unknown rooms fail before any work
+        check_room(self.kb.schema, room)  # unknown rooms fail before any work
         label_free = self.options.perception.use_label_free
         perceiver = self._perceiver(image is not None or (scene is not None and label_free))
         fitted = fit_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,

@@ -8,7 +8,14 @@ import typer
 from rich.table import Table
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import console, err_console, print_json, progress_bar, reported_errors
+from affordgrasp.cli._common import (
+    console,
+    err_console,
+    print_json,
+    progress_bar,
+    reported_errors,
+    staged_progress,
+)
 from affordgrasp.datasets.builtin import DEFAULT_DIR, BuiltinDataset, build_builtin, is_built, load_builtin
 
 
@@ -27,15 +34,9 @@ def demo_command(
     with reported_errors():
         dataset = built_dataset(data, seed)
         with progress_bar() as progress:
-            tasks: dict[str, int] = {}
-
-            def update(stage: str, done: int, total: int) -> None:
-                if stage not in tasks:
-                    tasks[stage] = progress.add_task(stage, total=total)
-                progress.update(tasks[stage], completed=done, total=total)
-
             summary = run_demo(dataset, out, models_dir=models or data.parent / "models",
-                               cache_dir=cache or data.parent / "cache" / "features", seed=seed, progress=update)
+                               cache_dir=cache or data.parent / "cache" / "features", seed=seed,
+                               progress=staged_progress(progress))
     if json_output:
         print_json(summary.to_dict())
         return

@@ -11,8 +11,15 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
-from affordgrasp.cli._common import console, err_console, print_json, progress_bar, reported_errors
-from affordgrasp.cli.knowledge import _progress_callback, evaluate_app
+from affordgrasp.cli._common import (
+    console,
+    err_console,
+    print_json,
+    progress_bar,
+    reported_errors,
+    staged_progress,
+)
+from affordgrasp.cli.knowledge import evaluate_app
 
 DEFAULT_OUT = Path("evaluation-results") / "grasps"
 TABLE_NAME = "section_5_4_grasps"
@@ -68,7 +75,7 @@ def evaluate_grasps_command(
         pipeline = _pipeline()
         with progress_bar() as progress:
             evaluation = evaluate_cornell(dataset, pipeline, options=GraspEvaluationOptions(seed=seed), limit=limit,
-                                          progress=_progress_callback(progress))
+                                          progress=staged_progress(progress))
         written = _write(evaluation, out)
     if json_output:
         print_json({"data": data_format.value, **evaluation.to_dict(),

@@ -11,7 +11,14 @@ from rich.table import Table
 from rich.text import Text
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import console, err_console, print_json, progress_bar, reported_errors
+from affordgrasp.cli._common import (
+    console,
+    err_console,
+    print_json,
+    progress_bar,
+    reported_errors,
+    staged_progress,
+)
 from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import DatasetError, InputError
 from affordgrasp.knowledge.schema import BUILTIN_SCHEMAS, Schema, builtin_schema, default_schema
@@ -75,17 +82,6 @@ def _schema(value: str | None) -> Schema:
     if not path.is_file():
         raise InputError(f"expected a schema file or one of {', '.join(BUILTIN_SCHEMAS)}, got {value!r}")
     return Schema.from_file(path)
-
-
-def _progress_callback(progress: Any) -> Any:
-    tasks: dict[str, Any] = {}
-
-    def update(stage: str, done: int, total: int) -> None:
-        if stage not in tasks:
-            tasks[stage] = progress.add_task(stage, total=total)
-        progress.update(tasks[stage], completed=done, total=total)
-
-    return update
 
 
 # -- train ----------------------------------------------------------------------------------------
@@ -330,7 +326,7 @@ def evaluate_kb_command(
             images = list(found.images)
             items = items_from_washington(found)
         with progress_bar() as progress:
-            update = _progress_callback(progress)
+            update = staged_progress(progress)
             features, probs = image_features([i.image_path for i in images], BackboneSpec(cache), executor=executor,
                                              progress=lambda d, t: update("extracting features", d, t))
             # Washington frames are not fitted: their shape has no superquadric source.

@@ -230,14 +230,6 @@ def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | N
         console.print(f"{len(lines)} of {len(results)} views predicted" + (f" -> {out}" if out else ""))
 
 
-def _check_room(pipeline: Any, room: str | None) -> None:
-    """An unknown room fails once, before any observation is predicted."""
-    if room is not None and "environment" in pipeline.kb.schema.attribute_names:
-        from affordgrasp.perception.sources import environment_from_room
-
-        environment_from_room(pipeline.kb.schema.attribute("environment"), room)
-
-
 def _out_bag_version(out_bag: Path | None, ros: RosVersion | None, storage: Storage | None) -> int | None:
     """The ROS version of --out-bag: --ros, else told by its name (ROS 1 bags end in .bag)."""
     if out_bag is None:
@@ -255,8 +247,9 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
          ros_version: int | None, storage: str, room: str | None, viewpoint: np.ndarray, plane: Any,
          up: np.ndarray | None, seed: int, json_output: bool) -> None:
     from affordgrasp.io.bags import read_bag, write_result_bag
+    from affordgrasp.perception.sources import check_room
 
-    _check_room(pipeline, room)
+    check_room(pipeline.kb.schema, room)  # once, before any message is read
     observations = read_bag(bag, cloud_topic=cloud_topic, image_topic=image_topic)
     failed = []
     shown = 0

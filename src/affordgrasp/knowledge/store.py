@@ -41,7 +41,8 @@ from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservati
 from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.knowledge.schema import Schema
 
-__all__ = ["NAMESPACE", "kb_to_graph", "save_kb", "load_kb", "load_graph", "query", "record_predictions"]
+__all__ = ["NAMESPACE", "kb_to_graph", "save_kb", "load_kb", "load_graph", "load_schema", "query",
+           "record_predictions"]
 
 NAMESPACE = "urn:affordgrasp:"
 FORMAT_VERSION = 1
@@ -161,6 +162,23 @@ def load_graph(path: str | Path) -> Any:
     return graph
 
 
+def _schema_of(graph: Any, path: Path) -> Schema:
+    text = graph.value(_ns().kb, _ns().schemaJson)
+    if text is None:
+        raise DatasetError(f"{path}: expected ag:schemaJson on ag:kb, got none")
+    try:
+        data = json.loads(str(text))
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: expected the schema as JSON in ag:schemaJson, got {exc}") from None
+    return Schema.from_dict(data, where=str(path))
+
+
+def load_schema(path: str | Path) -> Schema:
+    """The schema of a knowledge-base file, without relearning the knowledge base."""
+    path = Path(path)
+    return _schema_of(load_graph(path), path)
+
+
 def load_kb(path: str | Path) -> KnowledgeBase:
     """Read a knowledge base written by :func:`save_kb` and relearn it from its observations
     (learning is deterministic, so the result predicts as the saved one did)."""
@@ -177,8 +195,8 @@ def load_kb(path: str | Path) -> KnowledgeBase:
 
     if value(ag.formatVersion) != FORMAT_VERSION:
         raise DatasetError(f"{path}: expected knowledge-base format {FORMAT_VERSION}, got {value(ag.formatVersion)}")
+    schema = _schema_of(graph, path)
     try:
-        schema = Schema.from_dict(json.loads(value(ag.schemaJson)), where=str(path))
         rows = []
         for obs in graph.subjects(_rdf()[1].type, ag.Object):
             index = int(graph.value(obs, ag["index"]).toPython())
@@ -206,7 +224,7 @@ def record_predictions(path: str | Path, predictions: Sequence[Prediction], obse
     path = Path(path)
     graph = load_graph(path)
     ag = _ns()
-    schema = Schema.from_dict(json.loads(str(graph.value(ag.kb, ag.schemaJson))), where=str(path))
+    schema = _schema_of(graph, path)
     for prediction, observation in zip(predictions, observations):
         key = hashlib.sha256(json.dumps([prediction.to_dict(), observation.to_dict()], sort_keys=True).encode())
         node = ag[f"prediction_{key.hexdigest()[:16]}"]

@@ -23,11 +23,11 @@ from numpy.typing import ArrayLike, NDArray
 from affordgrasp.errors import InputError, UnknownLabelError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.knowledge.evidence import AttributePosterior
-from affordgrasp.knowledge.schema import Attribute
+from affordgrasp.knowledge.schema import Attribute, Schema
 from affordgrasp.perception.imagenet import ImageNetTable, category_weights, room_weights
 
 __all__ = ["ShapeRules", "SourceOptions", "shape_from_superquadric", "category_from_imagenet",
-           "environment_from_imagenet", "environment_from_room"]
+           "environment_from_imagenet", "environment_from_room", "check_room"]
 
 SHAPE_ENTITIES = ("box", "cylinder", "irregular", "long", "round")
 
@@ -194,3 +194,10 @@ def environment_from_room(attribute: Attribute, room: str, *,
     p = np.full(n, (1.0 - options.room_confidence) / max(n - 1, 1))
     p[attribute.index(entity)] = options.room_confidence if n > 1 else 1.0
     return AttributePosterior(attribute.name, attribute.entities, p / p.sum(), "room", f"room named: {entity}")
+
+
+def check_room(schema: Schema, room: str | None) -> None:
+    """Raise :class:`UnknownLabelError` if ``room`` is named but is not one of the schema's
+    environments (a schema without an environment attribute accepts any room: it is unused)."""
+    if room is not None and "environment" in schema.attribute_names:
+        environment_from_room(schema.attribute("environment"), room)
