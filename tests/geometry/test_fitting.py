@@ -28,10 +28,10 @@ def _iou(a: Superquadric, b: Superquadric, seed: int = 0) -> float:
 
 
 # ---------------------------------------------------------------------------- Jacobian
-@pytest.mark.parametrize("radial", [False, True])
+@pytest.mark.parametrize("euclidean", [False, True])
 @given(seed=seeds)
 @settings(max_examples=10)
-def test_analytic_jacobian_matches_finite_differences(radial, seed):
+def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
     rng = np.random.default_rng(seed)
     truth = random_superquadric(rng)
     cloud = view_cloud(truth, rng, n_points=150, noise=0.02, outliers=0.1)
@@ -49,7 +49,7 @@ def test_analytic_jacobian_matches_finite_differences(radial, seed):
         states, cKDTree(observed), observed, np.zeros(3), np.full(3, 0.5), np.full(3, 0.002)
     )
     problem = fitting._Problem(
-        cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), free, 0.7, radial, plane, 3.0, seen
+        cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), free, 0.7, euclidean, plane, 3.0, seen
     )
     _, jac = fitting._residuals(states, problem, jacobian=True)
     h = 1e-7
@@ -95,6 +95,36 @@ def test_full_view_recovery_with_noise_and_outliers(seed):
     cloud = view_cloud(truth, rng, noise=0.01, outliers=0.3)
     fit = fit_superquadric(cloud.points_m, rng=np.random.default_rng(1))
     assert _iou(truth, fit) >= 0.8  # the benchmark's success criterion
+
+
+def test_full_view_recovery_under_heavy_noise():
+    # Noise of 5 % of the largest semi-axis is a quarter of the thinnest plates' thickness.
+    rng = np.random.default_rng(3)
+    ious = []
+    for _ in range(20):
+        truth = random_superquadric(rng)
+        cloud = view_cloud(truth, rng, noise=0.05)
+        ious.append(_iou(truth, fit_superquadric(cloud.points_m, rng=np.random.default_rng(1))))
+    assert np.median(ious) >= 0.95
+    assert np.mean(np.array(ious) >= 0.8) >= 0.85
+
+
+@given(seed=seeds, offset=st.floats(-1.0, 1.0))
+@settings(max_examples=25)
+def test_euclidean_distance_is_exact_to_first_order(seed, offset):
+    # Points moved off the surface along its normal by a small ``d`` are ``d`` away, however
+    # oblique the surface is to the ray from the centre (where the radial distance is not).
+    rng = np.random.default_rng(seed)
+    truth = Superquadric(
+        scale=rng.uniform(0.015, 0.15, 3), exponents=rng.uniform(0.3, 1.8, 2),
+        rotation=Rotation.random(random_state=rng).as_matrix(), translation=rng.normal(scale=0.3, size=3),
+    )
+    surface = view_cloud(truth, rng, n_points=300).points_m
+    d = offset * 1e-4 * truth.scale.min()
+    moved = surface + d * truth.normals(surface)
+    states = fitting._States(truth.scale[None], truth.exponents[None], truth.translation[None], truth.rotation[None])
+    euclidean = fitting._distances(states, moved, "euclidean")[0]
+    np.testing.assert_allclose(euclidean, d, rtol=0.05, atol=1e-12)
 
 
 def test_outliers_are_told_from_surface_points():

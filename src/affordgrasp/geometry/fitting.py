@@ -6,6 +6,12 @@ analytic Jacobian. Bounds (semi-axes positive, exponents in [0.1, 2]) are kept b
 each step onto the box. Rotations are updated multiplicatively (``R <- R exp([w]x)``), so the
 optimiser never meets the gimbal lock of the Euler angles it reports.
 
+Complete clouds are refined on a first-order Euclidean distance instead (the radial distance
+times the cosine between the ray from the centre and the surface normal), also with an exact
+Jacobian. Eq. 3.3 and the radial distance weigh a point's offset by where it lies on the
+surface, so under noise their minimum drifts from the true shape, most on thin and
+pointed ones.
+
 Robustness, all batched in numpy:
 
 * **Several starts at once.** Each start (which principal axis is the superquadric's z, a
@@ -14,7 +20,7 @@ Robustness, all batched in numpy:
   subsample and only the best is refined on the full cloud.
 * **Outliers.** Before any model exists, points in sparse neighbourhoods (outliers scatter
   through the volume, surface points crowd on a sheet) are kept out of the starts. The
-  refinement is an expectation-maximisation over an inlier (Gaussian in the radial distance)
+  refinement is an expectation-maximisation over an inlier (Gaussian in the distance)
   and an outlier (uniform) class, re-weighting the LM cost each round.
 * **Partial views.** What a robot knows about free space becomes extra residuals that push the
   model away from points it must not contain: points just in front of each observed point
@@ -26,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import numpy as np
@@ -35,7 +41,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.errors import FitError, InputError, UnitsError
-from affordgrasp.geometry._sqmath import log_inside_outside, log_terms, unit_normals
+from affordgrasp.geometry._sqmath import LogTerms, log_inside_outside, log_terms, unit_normals
 from affordgrasp.geometry.superquadric import LIMITS, Superquadric
 from affordgrasp.io.preprocess import PreprocessOptions, check_cloud
 
@@ -96,7 +102,7 @@ class FitOptions:
         How many of the best screened starts are refined on all points.
     em_rounds
         Expectation-maximisation rounds of the refinement. Each point is
-        an inlier (Gaussian radial distance, sigma re-estimated each round) or an outlier
+        an inlier (Gaussian distance to the surface, sigma re-estimated each round) or an outlier
         (uniform over the object's extent); each round re-weights the points by their inlier
         probability and runs LM on the weighted cost.
     outlier_prior
@@ -123,10 +129,10 @@ class FitOptions:
         Before the first model exists, points whose ``density_neighbours``-th neighbour is more
         than ``density_ratio`` times the median such distance away are left out of the starts.
     refine_distance
-        Residual of the refinement: ``"algebraic"`` (thesis eq. 3.3 throughout), ``"radial"``
-        (distance to the surface along the ray from the centre, less biased under noise), or
-        ``"auto"``: radial for complete clouds, eq. 3.3 for single views, whose volume factor
-        keeps the unseen side compact.
+        Residual of the refinement: ``"algebraic"`` (thesis eq. 3.3 throughout),
+        ``"euclidean"`` (first-order distance to the surface, unbiased under noise on every
+        part of the surface), or ``"auto"``: Euclidean for complete clouds, eq. 3.3 for single
+        views, whose volume factor keeps the unseen side compact.
     free_space_budget
         Most observed points the refinement puts free space in front of; the refinement uses
         at most twice this many free-space points (the screening: ``screen_points``).
@@ -178,9 +184,9 @@ class FitOptions:
     max_extent_m: float = PreprocessOptions.max_extent_m
 
     def __post_init__(self) -> None:
-        if self.refine_distance not in ("auto", "algebraic", "radial"):
+        if self.refine_distance not in ("auto", "algebraic", "euclidean"):
             raise InputError(
-                f"expected refine_distance 'auto', 'algebraic' or 'radial', got {self.refine_distance!r}"
+                f"expected refine_distance 'auto', 'algebraic' or 'euclidean', got {self.refine_distance!r}"
             )
         for name in ("screen_points", "fit_points", "refine_starts", "min_points", "free_space_budget"):
             if getattr(self, name) < 1:
@@ -207,11 +213,13 @@ class SuperquadricFit(Superquadric):
     Attributes
     ----------
     residual_m
-        RMS radial distance of the inliers to the surface, metres.
+        RMS distance of the inliers to the surface, metres: the first-order Euclidean distance
+        for complete clouds, the radial distance for single views (the distances the
+        refinement's noise model uses).
     cost
         Final value of the refinement's objective: the inlier-weighted sum of squared residuals
-        (eq. 3.3, or radial distances for complete clouds) plus the free-space and support
-        penalties.
+        (eq. 3.3 for single views, first-order Euclidean distances for complete clouds) plus
+        the free-space and support penalties.
     iterations
         LM iterations spent, all stages and starts included.
     time_s
@@ -320,10 +328,10 @@ class SuperquadricFitter:
         front = None if viewpoint is None else data[sure][_subset(int(sure.sum()), opts.free_space_budget, rng)]
         constraints = _free_space_points(data[sure], viewpoint, plane, extent, opts, front_of=front)
         constraints = constraints[_subset(constraints.shape[0], 2 * opts.free_space_budget, rng)]
-        radial = opts.refine_distance == "radial" or (opts.refine_distance == "auto" and viewpoint is None)
+        euclidean = opts.refine_distance == "euclidean" or (opts.refine_distance == "auto" and viewpoint is None)
         states, cost, _, sigma, score, iters = _em_fit(
             starts.take(top), data, constraints, opts.em_rounds, opts.max_iterations,
-            radial, extent, opts, initial_weights=dense.astype(np.float64), plane=plane,
+            euclidean, extent, opts, initial_weights=dense.astype(np.float64), plane=plane,
             seen_from=None if viewpoint is None or opts.visibility_weight == 0 else (data[sure], viewpoint),
         )
         total_iters += iters
@@ -334,7 +342,8 @@ class SuperquadricFitter:
         best, cost, sigma = states.take(best_i), cost[best_i : best_i + 1], sigma[best_i : best_i + 1]
 
         model = best.superquadric(0)
-        distance_all = model.radial_distance(points)
+        # Inliers by the distance the noise model measured sigma in.
+        distance_all = _distances(best, points, "euclidean" if euclidean else "radial")[0]
         inliers = np.abs(distance_all) <= opts.inlier_sigmas * sigma[0]
         if not inliers.any() or not np.isfinite(cost[0]):
             raise FitError("the fit diverged: no point lies near the recovered surface")
@@ -408,7 +417,7 @@ class _Problem:
     weights: NDArray[np.float64]  # (n,) or (S, n)
     free_space: NDArray[np.float64]  # (m, 3) points the model must not contain
     free_space_weight: float | NDArray[np.float64]  # scalar or (S,)
-    radial: bool = False
+    euclidean: bool = False  # data residuals: first-order Euclidean distances, else eq. 3.3
     plane: tuple[NDArray[np.float64], float] | None = None  # (normal, offset_m): the object rests on it
     plane_weight: float | NDArray[np.float64] = 0.0  # scalar or (S,)
     seen: _Seen | None = None  # single views: the model's visible surface must be observed
@@ -425,7 +434,7 @@ class _Problem:
             np.asarray(w)[index] if np.ndim(w) == 1 else w for w in (self.free_space_weight, self.plane_weight)
         )
         seen = None if self.seen is None else self.seen.take(index)
-        return _Problem(self.points, weights, self.free_space, free_weight, self.radial, self.plane, plane_weight, seen)
+        return _Problem(self.points, weights, self.free_space, free_weight, self.euclidean, self.plane, plane_weight, seen)
 
 
 class _Seen:
@@ -480,7 +489,7 @@ class _Seen:
         jac[..., 4] = np.einsum("skj,skj->sk", u_obj, dq_de2)
         jac[..., 5:8] = u
         # m = t + R q and R <- R exp([w]x) moves m by -R [q]x w: dr/dw = q x u_obj.
-        jac[..., 8:11] = np.cross(q, u_obj)
+        jac[..., 8:11] = _cross(q, u_obj)
         return r, jac * w[..., None]
 
 
@@ -518,78 +527,184 @@ def _grid_points(states: _States) -> tuple[NDArray[np.float64], NDArray[np.float
 def _residuals(
     states: _States, problem: _Problem, *, jacobian: bool
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Residuals (S, n + m) and, optionally, their Jacobian (S, n + m, 11).
+    """Residuals (S, n + m + ...) and, optionally, their Jacobian (S, n + m + ..., 11).
 
-    Data residual: ``w * sqrt(a1 a2 a3) * (F^e1 - 1)`` (eq. 3.3) or the radial distance.
+    Data residual: ``w * sqrt(a1 a2 a3) * (F^e1 - 1)`` (eq. 3.3), or, for ``problem.euclidean``,
+    the first-order Euclidean distance to the surface (see :func:`_distance_rows`).
     Free-space residual: the radial distance, kept only where violated (``F < 1``) and
     weighted; unlike eq. 3.3, which saturates at ``-sqrt(a1 a2 a3)`` inside, it keeps growing
-    with the depth of the violation.
+    with the depth of the violation. Then the support gap and the visibility residuals.
     """
-    points = problem.stacked_points
     n_data = problem.points.shape[0]
+    p = _object_points(states, problem.stacked_points)
+    terms = log_terms(p, states.scale[:, None, :], states.exps[:, None, :])
     # The cost is sum(w r^2) over data points (the EM's weighted least squares), so residuals
     # carry sqrt(w); free-space and support weights multiply their residuals directly.
-    weight = np.empty((states.size, points.shape[0]))
+    weight = np.empty(terms.log_f.shape)
     weight[:, :n_data] = np.sqrt(problem.weights)
     weight[:, n_data:] = np.asarray(problem.free_space_weight, dtype=np.float64).reshape(-1, 1)
-    scale = states.scale[:, None, :]
-    exps = states.exps[:, None, :]
-    # p_obj = R^T (x - t), as rows: (x - t) @ R
-    p = (points[None, :, :] - states.t[:, None, :]) @ states.rot
-    terms = log_terms(p, scale, exps)
-    e1 = exps[..., 0]
-    g = np.exp(e1 * terms.log_f)  # F^e1
-    w = weight
-    w[:, n_data:] *= g[:, n_data:] < 1.0  # free space counts only where violated
-    # Rows from ``first_radial`` on use the radial distance, the others eq. 3.3.
-    first_radial = 0 if problem.radial else n_data
-    norm = np.linalg.norm(p[:, first_radial:], axis=-1)
-    inv_sqrt_g = 1.0 / np.sqrt(g[:, first_radial:])
-    k = np.sqrt(np.prod(states.scale, axis=1))[:, None]
-    r = np.empty_like(g)
-    outer = np.empty_like(g)  # dr / dlog G
-    r[:, :first_radial] = k * (g[:, :first_radial] - 1.0)
-    outer[:, :first_radial] = k * g[:, :first_radial]
-    r[:, first_radial:] = norm * (1.0 - inv_sqrt_g)
-    outer[:, first_radial:] = 0.5 * norm * inv_sqrt_g
-    r *= w
-    outer *= w
+    weight[:, n_data:] *= terms.log_f[:, n_data:] < 0.0  # free space counts only where violated
+    kind = "euclidean" if problem.euclidean else "algebraic"
+    r, jac = _distance_rows(states, p, terms, kind, n_data, weight=weight, jacobian=jacobian)
+    pieces, jac_pieces = [r], [jac]
     if problem.plane is not None:
         contact, contact_jac = _support_gap(states, problem.plane)
         plane_weight = np.broadcast_to(np.asarray(problem.plane_weight, dtype=np.float64).reshape(-1), (states.size,))
-        r = np.concatenate([r, (plane_weight * contact)[:, None]], axis=1)
+        pieces.append((plane_weight * contact)[:, None])
+        jac_pieces.append((plane_weight[:, None] * contact_jac)[:, None, :])
     if problem.seen is not None:
         unseen, unseen_jac = problem.seen.residuals(states, jacobian=jacobian)
-        r = np.concatenate([r, unseen], axis=1)
-    if not jacobian:
-        return r, None
+        pieces.append(unseen)
+        jac_pieces.append(unseen_jac)
+    if len(pieces) == 1:
+        return r, jac
+    return np.concatenate(pieces, axis=1), (np.concatenate(jac_pieces, axis=1) if jacobian else None)
 
-    # dr/dparams = outer * d log G / d params, G = F^e1; written column block by block.
-    jac = np.empty(g.shape + (_N_PARAMS,))
-    outer_e1 = outer * e1
-    dr_dl = outer_e1[..., None] * terms.dlogf_dl  # dr / d log(|p_j| / a_j)
-    jac[..., 0:3] = -dr_dl / scale
-    ratio = exps[..., 1] / e1
-    alpha = terms.alpha
-    jac[..., 3] = outer * (terms.log_f - alpha * ratio * terms.log_s - (1 - alpha) * terms.log_w)
-    jac[..., 4] = outer * alpha * (terms.log_s - terms.beta * terms.log_u - (1 - terms.beta) * terms.log_v)
-    dr_dp = dr_dl / terms.p_safe
-    rot_t = states.rot.transpose(0, 2, 1)
-    jac[..., 5:8] = -(dr_dp @ rot_t)
+
+def _object_points(states: _States, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(S, k, 3) ``p_obj = R^T (x - t)`` of (k, 3) cloud points for each state."""
+    return (points[None, :, :] - states.t[:, None, :]) @ states.rot
+
+
+def _distance_rows(
+    states: _States,
+    p: NDArray[np.float64],
+    terms: LogTerms,
+    kind: str,
+    n_first: int,
+    *,
+    weight: NDArray[np.float64] | None = None,
+    jacobian: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Residuals (S, k) of object-frame points ``p`` (S, k, 3), whose ``log F`` terms are
+    ``terms``, times ``weight`` (S, k); and, optionally, their Jacobian (S, k, 11).
+
+    The first ``n_first`` points are measured by ``kind``, the others radially. With
+    ``G = F^e1``:
+
+    * ``"algebraic"``: eq. 3.3, ``sqrt(a1 a2 a3) (G - 1)``;
+    * ``"radial"``: ``|p| (1 - G^-1/2)``, the distance to the surface along the ray from the
+      centre;
+    * ``"euclidean"``: ``2 (1 - G^-1/2) / |grad log G|``, the radial distance times the
+      cosine between the ray and the surface normal, i.e. the distance to the tangent plane
+      where the ray meets the surface. Where the surface is oblique to the ray (the broad
+      faces of a plate, far from its centre) the radial distance magnifies the noise by
+      ``1 / cosine``, and a least-squares fit of it drifts from the truth as the noise grows.
+    """
+    scale = states.scale[:, None, :]
+    e1, e2 = states.exps[:, None, 0], states.exps[:, None, 1]
+    first = slice(0, n_first)
+    g = np.exp(e1 * terms.log_f)  # G = F^e1
+    inv_sqrt_g = 1.0 / np.sqrt(g)
+    norm = np.linalg.norm(p, axis=-1)
+    r = norm * (1.0 - inv_sqrt_g)
+    if kind == "algebraic":
+        volume = np.sqrt(np.prod(states.scale, axis=1))[:, None]
+        r[:, first] = volume * (g[:, first] - 1.0)
+    elif kind == "euclidean":
+        first_terms = LogTerms(*(getattr(terms, f.name)[:, first] for f in fields(LogTerms)))
+        r[:, first], euclidean_terms = _euclidean_distance(first_terms, inv_sqrt_g[:, first], e1)
+    r_out = r if weight is None else r * weight
+    if not jacobian:
+        return r_out, None
+    # d log G / d l_j with l_j = log(|p_j| / a_j), d log G / d e1, d log G / d e2.
+    dlogg_dl = e1[..., None] * terms.dlogf_dl
+    dlogg_de1 = terms.log_f - terms.alpha * (e2 / e1) * terms.log_s - (1 - terms.alpha) * terms.log_w
+    dlogg_de2 = terms.alpha * (terms.log_s - terms.beta * terms.log_u - (1 - terms.beta) * terms.log_v)
+    jac = np.empty(r.shape + (_N_PARAMS,))
+    outer = 0.5 * norm * inv_sqrt_g  # dr / d log G of the radial distance
+    if kind == "algebraic":
+        outer[:, first] = volume * g[:, first]
+    dr_dp = outer[..., None] * dlogg_dl / terms.p_safe
+    jac[..., 0:3] = -outer[..., None] * dlogg_dl / scale
+    jac[..., 3] = outer * dlogg_de1
+    jac[..., 4] = outer * dlogg_de2
+    # The radial distance's |p| moves with the point too; the rotation columns below cancel
+    # that part, as they should (rotations about the centre keep |p|).
+    radial = slice(0 if kind == "radial" else n_first, None)
+    dr_dp[:, radial] += ((1.0 - inv_sqrt_g[:, radial]) / np.maximum(norm[:, radial], 1e-300))[..., None] * p[:, radial]
+    if kind == "algebraic":
+        jac[:, first, 0:3] += 0.5 * r[:, first, None] / scale  # the sqrt(a1 a2 a3) factor
+    elif kind == "euclidean":
+        dr_dp[:, first] = _euclidean_jacobian(
+            first_terms, euclidean_terms, r[:, first], inv_sqrt_g[:, first], dlogg_dl[:, first],
+            dlogg_de1[:, first], dlogg_de2[:, first], scale, e1, e2, jac[:, first],
+        )
+    if weight is not None:
+        jac[..., 0:5] *= weight[..., None]
+        dr_dp *= weight[..., None]
+    jac[..., 5:8] = -(dr_dp @ states.rot.transpose(0, 2, 1))
     # d/dw of p_obj under R <- R exp([w]x) is [p]x, so dr/dw = dr/dp x p.
-    jac[..., 8] = dr_dp[..., 1] * p[..., 2] - dr_dp[..., 2] * p[..., 1]
-    jac[..., 9] = dr_dp[..., 2] * p[..., 0] - dr_dp[..., 0] * p[..., 2]
-    jac[..., 10] = dr_dp[..., 0] * p[..., 1] - dr_dp[..., 1] * p[..., 0]
-    # Radial rows: |p| moves with the translation only (rotations about the centre keep it).
-    unit = p[:, first_radial:] / np.maximum(norm, 1e-12)[..., None]
-    jac[:, first_radial:, 5:8] -= (w[:, first_radial:] * (1.0 - inv_sqrt_g))[..., None] * (unit @ rot_t)
-    # Algebraic rows: the sqrt(a1 a2 a3) factor.
-    jac[:, :first_radial, 0:3] += 0.5 * r[:, :first_radial, None] / scale
-    if problem.plane is not None:
-        jac = np.concatenate([jac, (plane_weight[:, None] * contact_jac)[:, None, :]], axis=1)
-    if problem.seen is not None:
-        jac = np.concatenate([jac, unseen_jac], axis=1)
-    return r, jac
+    jac[..., 8:11] = _cross(dr_dp, p)
+    return r_out, jac
+
+
+def _euclidean_distance(
+    terms: LogTerms, inv_sqrt_g: NDArray[np.float64], e1: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], tuple[NDArray[np.float64], ...]]:
+    """``r = A / B`` with ``A = (2 / e1)(1 - G^-1/2)`` and ``B = |grad_p log F|``; also
+    ``(A, B, grad_p log F)`` for the Jacobian.
+
+    ``grad_p log F = D / p`` component-wise, ``D = d log F / d l``, and ``p . grad_p log F =
+    2 / e1``, so ``A / B`` is the radial distance ``|p| (1 - G^-1/2)`` times the cosine between
+    ``p`` and the normal.
+    """
+    grad = terms.dlogf_dl / terms.p_safe
+    big_b = np.sqrt(np.einsum("...j,...j->...", grad, grad))
+    big_a = (2.0 / e1) * (1.0 - inv_sqrt_g)
+    return big_a / big_b, (big_a, big_b, grad)
+
+
+def _euclidean_jacobian(
+    terms: LogTerms,
+    euclidean_terms: tuple[NDArray[np.float64], ...],
+    r: NDArray[np.float64],
+    inv_sqrt_g: NDArray[np.float64],
+    dlogg_dl: NDArray[np.float64],
+    dlogg_de1: NDArray[np.float64],
+    dlogg_de2: NDArray[np.float64],
+    scale: NDArray[np.float64],
+    e1: NDArray[np.float64],
+    e2: NDArray[np.float64],
+    jac: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Fill the shape columns (0-4) of ``jac`` for ``r = A / B`` and return ``dr / dp``.
+
+    ``dr = (dA - r dB) / B``. ``B``'s derivatives need those of ``D = (2 / e1) (alpha beta,
+    alpha (1 - beta), 1 - alpha)``, through the mixing weights: ``d alpha = alpha (1 - alpha) dX``
+    with ``X = (e2 / e1) log s - log w``, and ``d beta = beta (1 - beta) dY`` with
+    ``Y = log u - log v``.
+    """
+    big_a, big_b, grad = euclidean_terms
+    p, alpha, beta, D = terms.p_safe, terms.alpha, terms.beta, terms.dlogf_dl
+    two_e1 = 2.0 / e1
+    a_var, b_var = alpha * (1 - alpha), beta * (1 - beta)
+    # With respect to l = log(|p| / a): dX/dl = (2 / e1) (beta, 1 - beta, -1), dY/dl = (2 / e2) (1, -1, 0).
+    mix = np.stack([beta, 1 - beta, -np.ones_like(beta)], axis=-1)
+    dalpha_dl = (a_var * two_e1)[..., None] * mix
+    dbeta_dl = b_var * (2.0 / e2)  # times (1, -1, 0)
+    dalpha_de1 = a_var * (terms.log_w - (e2 / e1) * terms.log_s) / e1
+    dlogs_de2 = -(beta * terms.log_u + (1 - beta) * terms.log_v) / e2
+    dalpha_de2 = a_var * (terms.log_s / e1 + (e2 / e1) * dlogs_de2)
+    dbeta_de2 = -b_var * (terms.log_u - terms.log_v) / e2
+    # dB = sum_j q_j dD_j + (explicit 1/p terms), with q_j = grad_j / (B p_j).
+    q = grad / (big_b[..., None] * p)
+    # sum_j q_j dD_j / dl_k, with D_x = (2/e1) alpha beta, D_y = (2/e1) alpha (1 - beta), D_z = (2/e1)(1 - alpha).
+    q_alpha = two_e1 * (q[..., 0] * beta + q[..., 1] * (1 - beta) - q[..., 2])  # coefficient of d alpha
+    q_beta = two_e1 * alpha * (q[..., 0] - q[..., 1])  # coefficient of d beta
+    dB_dl = q_alpha[..., None] * dalpha_dl
+    dB_dl[..., 0] += q_beta * dbeta_dl
+    dB_dl[..., 1] -= q_beta * dbeta_dl
+    dB_dp = dB_dl / p - q * D / p
+    dB_de1 = -np.einsum("...j,...j->...", q, D) / e1 + q_alpha * dalpha_de1
+    dB_de2 = q_alpha * dalpha_de2 + q_beta * dbeta_de2
+    # dA = (1 / e1) G^-1/2 d log G - (A / e1) de1.
+    da_coef = inv_sqrt_g / e1
+    inv_b = 1.0 / big_b
+    jac[..., 0:3] = -((da_coef * inv_b)[..., None] * dlogg_dl - (r * inv_b)[..., None] * dB_dl) / scale
+    jac[..., 3] = (da_coef * dlogg_de1 - big_a / e1 - r * dB_de1) * inv_b
+    jac[..., 4] = (da_coef * dlogg_de2 - r * dB_de2) * inv_b
+    return (da_coef[..., None] * dlogg_dl / p - r[..., None] * dB_dp) * inv_b[..., None]
 
 
 def _support_gap(
@@ -623,7 +738,7 @@ def _support_gap(
     jac[:, 5:8] = normal
     # v = R^T n moves as v x w under R <- R exp([w]x), so dh/dw = grad_v h x v.
     grad_v = h[:, None] * dlogh_dlogx / v_safe
-    jac[:, 8:11] = -np.cross(grad_v, v)
+    jac[:, 8:11] = -_cross(grad_v, v)
     return gap, jac
 
 
@@ -825,10 +940,12 @@ def _dense_points(points: NDArray[np.float64], opts: FitOptions) -> NDArray[np.b
     return dense if dense.sum() >= opts.min_points else np.ones(points.shape[0], dtype=bool)
 
 
-def _distances(states: _States, points: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(S, n) signed radial distances, metres, of the points to each state's surface."""
-    problem = _Problem(points, np.ones(points.shape[0]), np.empty((0, 3)), 0.0, radial=True)
-    return _residuals(states, problem, jacobian=False)[0]
+def _distances(states: _States, points: NDArray[np.float64], kind: str = "radial") -> NDArray[np.float64]:
+    """(S, n) signed distances, metres, of the points to each state's surface (``kind`` as in
+    :func:`_distance_rows`: ``"radial"`` or ``"euclidean"``)."""
+    p = _object_points(states, points)
+    terms = log_terms(p, states.scale[:, None, :], states.exps[:, None, :])
+    return _distance_rows(states, p, terms, kind, points.shape[0], jacobian=False)[0]
 
 
 def _em_fit(
@@ -837,7 +954,7 @@ def _em_fit(
     free_space: NDArray[np.float64],
     rounds: int,
     iterations: int,
-    radial: bool,
+    euclidean: bool,
     extent: float,
     opts: FitOptions,
     *,
@@ -848,16 +965,17 @@ def _em_fit(
     """Inlier/outlier EM around the batched LM.
 
     Returns states, LM costs, weights (S, n), sigma (S,), score (S,) and LM iterations. The
-    score is the mixture log-likelihood of the radial distances minus the free-space
+    score is the mixture log-likelihood of the distances minus the free-space
     violations in the same units, so starts with different weights compare fairly.
     """
     sigma_floor = opts.sigma_floor * extent
-    outlier_density = 1.0 / (2.0 * extent)  # radial distances of outliers spread over the extent
+    outlier_density = 1.0 / (2.0 * extent)  # distances of outliers spread over the extent
     if seen_from is not None:
         observed, viewpoint = seen_from
         tree = cKDTree(observed)
         spacing = float(np.median(tree.query(observed, k=2)[0][:, 1]))
-    distance = _distances(states, points)
+    kind = "euclidean" if euclidean else "radial"
+    distance = _distances(states, points, kind)
     sigma = np.maximum(1.4826 * np.median(np.abs(distance), axis=1), sigma_floor)
     outlier_share = np.full(states.size, opts.outlier_prior)
     iters_total = 0
@@ -869,7 +987,7 @@ def _em_fit(
             weights, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
         # Only free-space points near a model can be violated within one round.
         near = _free_space_near(states, free_space, opts.free_space_margin)
-        to_data_units = _metres_to_residual_units(states, radial)
+        to_data_units = _metres_to_residual_units(states, euclidean)
         seen = None
         # The visibility check joins in the last round, once the model is close.
         if seen_from is not None and round_i == rounds - 1:
@@ -879,12 +997,12 @@ def _em_fit(
                 opts.visibility_spacings * spacing + opts.inlier_sigmas * sigma,
             )
         problem = _Problem(
-            points, weights, free_space[near], opts.free_space_weight * to_data_units, radial,
+            points, weights, free_space[near], opts.free_space_weight * to_data_units, euclidean,
             plane, opts.support_weight * np.sqrt(points.shape[0]) * to_data_units, seen,
         )
         states, cost, iters = _levenberg_marquardt(states, problem, iterations, opts.relative_tolerance, extent)
         iters_total += iters
-        distance = _distances(states, points)
+        distance = _distances(states, points, kind)
     weights, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
     log_inlier = np.log1p(-outlier_share[:, None]) - 0.5 * (distance / sigma[:, None]) ** 2 - np.log(
         np.sqrt(2 * np.pi) * sigma[:, None]
@@ -927,13 +1045,13 @@ def _noise_model(
     return _inlier_probability(distance, sigma, outlier_share, outlier_density), sigma, outlier_share
 
 
-def _metres_to_residual_units(states: _States, radial: bool) -> NDArray[np.float64]:
+def _metres_to_residual_units(states: _States, euclidean: bool) -> NDArray[np.float64]:
     """(S,) factor that puts a violation in metres on the data residuals' scale.
 
     Near the surface eq. 3.3 is ``sqrt(a1 a2 a3) * 2 d / a`` for a point ``d`` outside a
     surface at radius ``a``; the factor is frozen for the round.
     """
-    if radial:
+    if euclidean:
         return np.ones(states.size)
     return 2.0 * np.sqrt(np.prod(states.scale, axis=1)) / states.scale.mean(axis=1)
 
@@ -955,6 +1073,15 @@ def _inlier_probability(
     z = distance / sigma[:, None]
     inlier = (1 - outlier_share[:, None]) * np.exp(-0.5 * z**2) / (np.sqrt(2 * np.pi) * sigma[:, None])
     return inlier / (inlier + outlier_share[:, None] * outlier_density)
+
+
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Cross product over the last axis; ``np.cross`` costs several times more on small arrays."""
+    return np.stack(
+        [a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+         a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]],
+        axis=-1,
+    )
 
 
 def _subset(n: int, budget: int, rng: np.random.Generator) -> NDArray[np.int64]:
