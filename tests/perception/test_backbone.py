@@ -144,7 +144,8 @@ def test_features_and_probabilities_match_the_library_forward(lite0_out: Backbon
     with torch.inference_mode():
         logits = reference(x)
         features = reference.extract_features(x).mean((2, 3))
-    np.testing.assert_allclose(lite0_out.features, features.numpy(), atol=1e-5)
+    # Equal up to float32 rounding: ours folds the batch norms into the convolutions.
+    np.testing.assert_allclose(lite0_out.features, features.numpy(), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(lite0_out.imagenet_probs, torch.softmax(logits, dim=1).numpy(), atol=1e-6)
 
 

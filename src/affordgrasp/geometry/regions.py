@@ -26,10 +26,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from affordgrasp.errors import InputError
-from affordgrasp.geometry.triangulation import GraspCandidates
+from affordgrasp.geometry.triangulation import GraspCandidates, close_pairs
 
 __all__ = ["RegionOptions", "GraspRegion", "find_regions", "candidate_density"]
 
@@ -95,7 +94,7 @@ class GraspRegion:
 def candidate_density(points_m: NDArray[np.float64], *, diameter_m: float) -> NDArray[np.int64]:
     """(n,) int: number of points within ``diameter_m / 2`` of each point, itself included."""
     points = np.asarray(points_m, dtype=np.float64)
-    pairs = _close_pairs(points, diameter_m / 2)
+    pairs = close_pairs(points, diameter_m / 2)
     return np.bincount(pairs.ravel(), minlength=len(points)) + 1
 
 
@@ -120,8 +119,7 @@ def find_regions(
             raise InputError(f"expected {name} with one entry per candidate ({len(points)}), got shape {np.shape(value)}")
     radius = options.diameter_m / 2
     # One neighbour search serves both the density count and the links between candidates.
-    pairs = _close_pairs(points, max(radius, options.link_radius_m))
-    lengths = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+    pairs, lengths = candidates.close_pairs(max(radius, options.link_radius_m))
     density = np.bincount(pairs[lengths <= radius].ravel(), minlength=len(points)) + 1
     is_dense = density > options.min_points
     if within is not None:
@@ -162,10 +160,3 @@ def find_regions(
         )
         for r in ranking
     )
-
-
-def _close_pairs(points_m: NDArray[np.float64], radius_m: float) -> NDArray[np.int64]:
-    """(p, 2) int: each pair of distinct points at most ``radius_m`` apart, once."""
-    if len(points_m) < 2:
-        return np.zeros((0, 2), dtype=np.int64)
-    return cKDTree(points_m).query_pairs(radius_m, output_type="ndarray").astype(np.int64)

@@ -29,7 +29,7 @@ tetrahedralisation of their neighbourhood.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,7 +38,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
 from affordgrasp.geometry.superquadric import Superquadric
 
-__all__ = ["CandidateOptions", "GraspCandidates", "grasp_candidates", "circumcircle_diameters"]
+__all__ = ["CandidateOptions", "GraspCandidates", "grasp_candidates", "circumcircle_diameters", "close_pairs"]
 
 logger = logging.getLogger(__name__)
 
@@ -113,6 +113,9 @@ class GraspCandidates:
     from_model: NDArray[np.bool_]
     triangles: NDArray[np.int64]
     diameter_threshold_m: float
+    _pairs: dict[float, tuple[NDArray[np.int64], NDArray[np.float64]]] = field(
+        default_factory=dict, init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         for name in ("points_m", "from_model", "triangles"):
@@ -120,6 +123,26 @@ class GraspCandidates:
 
     def __len__(self) -> int:
         return int(self.points_m.shape[0])
+
+    def close_pairs(self, radius_m: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """(p, 2) int: each pair of distinct candidates at most ``radius_m`` apart, once, and
+        their (p,) distances in metres. Searched once per radius: the density rule and the
+        region links of every affordance constraint share it."""
+        key = float(radius_m)
+        if key not in self._pairs:
+            pairs = close_pairs(self.points_m, key)
+            lengths = np.linalg.norm(self.points_m[pairs[:, 0]] - self.points_m[pairs[:, 1]], axis=1)
+            for array in (pairs, lengths):
+                array.setflags(write=False)
+            self._pairs[key] = (pairs, lengths)
+        return self._pairs[key]
+
+
+def close_pairs(points_m: NDArray[np.float64], radius_m: float) -> NDArray[np.int64]:
+    """(p, 2) int: each pair of distinct points of (n, 3) ``points_m`` at most ``radius_m`` apart, once."""
+    if len(points_m) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    return cKDTree(points_m).query_pairs(radius_m, output_type="ndarray").astype(np.int64)
 
 
 def circumcircle_diameters(points_m: ArrayLike, triangles: ArrayLike) -> NDArray[np.float64]:
@@ -245,8 +268,16 @@ def _local_triangles(
 
 
 def _unique_rows(triangles: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Triangles with their indices sorted, each once."""
-    return np.unique(np.sort(triangles, axis=1), axis=0)
+    """Triangles with their indices sorted, each once, in lexicographic order."""
+    if len(triangles) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    rows = np.sort(triangles, axis=1)
+    # One int64 key per row (a row-wise unique is many times slower); exact while n^3 < 2^63.
+    n = int(rows.max()) + 1
+    if n**3 >= 2**63:
+        return np.unique(rows, axis=0)
+    keys = np.unique((rows[:, 0] * n + rows[:, 1]) * n + rows[:, 2])
+    return np.column_stack([keys // (n * n), (keys // n) % n, keys % n])
 
 
 def _as_points(observed_m: ArrayLike | None) -> NDArray[np.float64]:

@@ -617,14 +617,22 @@ def _count_sides(
     band: float,
     chunk_elements: int,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Per plane: points within ``band`` of it, and points farther than that on its positive side."""
+    """Per plane: points within ``band`` of it, and points farther than that on its positive side.
+
+    Distances are computed in float32 (the many-planes scoring is memory-bound): its rounding,
+    well under a micrometre for coordinates of a few metres, is far below any band.
+    """
     inliers = np.zeros(len(normals), dtype=np.int64)
     above = np.zeros(len(normals), dtype=np.int64)
     rows = max(1, chunk_elements // max(1, len(normals)))
+    points32, normals32, offsets32 = (a.astype(np.float32) for a in (points, normals.T, offsets))
     for start in range(0, len(points), rows):
-        distance = points[start : start + rows] @ normals.T + offsets
-        inliers += np.count_nonzero(np.abs(distance) < band, axis=0)
-        above += np.count_nonzero(distance >= band, axis=0)
+        distance = points32[start : start + rows] @ normals32 + offsets32
+        # |d| < band is d > -band without d >= band: two comparisons instead of three passes.
+        beyond = np.count_nonzero(distance > -band, axis=0)
+        far = np.count_nonzero(distance >= band, axis=0)
+        inliers += beyond - far
+        above += far
     return inliers, above
 
 

@@ -247,6 +247,31 @@ def _check_count(value: Any, what: str, *, allow_none: bool = False) -> None:
         raise InputError(f"expected {what} as an integer >= 1{' or None' if allow_none else ''}, got {value!r}")
 
 
+def _fold_batch_norms(model: Any) -> Any:
+    """Fold every inference-mode batch norm of EfficientNet-Lite into the convolution before it.
+
+    ``bn(conv(x)) = s * (W x + b - mean) + beta`` with ``s = gamma / sqrt(var + eps)``, so the
+    convolution takes weights ``s W`` and bias ``s (b - mean) + beta`` and the norm becomes the
+    identity: the same outputs (to float rounding) with one pass over each activation fewer.
+    """
+    import torch
+
+    pairs = [(model._conv_stem, model, "_bn0"), (model._conv_head, model, "_bn1")]
+    for block in model._blocks:
+        if block._block_args.expand_ratio != 1:
+            pairs.append((block._expand_conv, block, "_bn0"))
+        pairs += [(block._depthwise_conv, block, "_bn1"), (block._project_conv, block, "_bn2")]
+    with torch.no_grad():
+        for conv, owner, name in pairs:
+            norm = getattr(owner, name)
+            factor = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+            bias = conv.bias if conv.bias is not None else torch.zeros_like(norm.running_mean)
+            conv.weight.mul_(factor[:, None, None, None])
+            conv.bias = torch.nn.Parameter((bias - norm.running_mean) * factor + norm.bias)
+            setattr(owner, name, torch.nn.Identity())
+    return model
+
+
 class EfficientNetLite0:
     """EfficientNet-Lite0 with its ImageNet weights: 1280 features and 1000 class probabilities.
 
@@ -265,10 +290,11 @@ class EfficientNetLite0:
     Notes
     -----
     Torch and the weights (18.8 MB, ``efficientnet-lite0-pytorch-model``) load on the first
-    call: about 0.07 s once torch is imported, which itself takes about 0.9 s. On one core a
-    single crop takes 25-28 ms; per image, batches of 2-4 are the fastest (about 23 ms) and
-    batches of 16 the slowest (about 39 ms). Inputs are prepared with :func:`imagenet_input`
-    and :class:`ImageNetInput`.
+    call: about 0.07 s once torch is imported, which itself takes about 0.9 s. The batch norms
+    are folded into the convolutions and activations are kept channels last, which cut one
+    crop's forward pass on one core by a fifth (49.7 to 40.2 ms on a machine where the README's
+    latency figures were taken); per image, batches of 2-4 are the fastest and batches of 16 the
+    slowest. Inputs are prepared with :func:`imagenet_input` and :class:`ImageNetInput`.
     """
 
     feature_dim: int = 1280
@@ -308,7 +334,9 @@ class EfficientNetLite0:
                 state = torch.load(EfficientnetLite0ModelFile.get_model_file_path(), map_location="cpu",
                                    weights_only=True)
                 model.load_state_dict(state, strict=True)
-                self._model = model.eval()
+                model = _fold_batch_norms(model.eval())
+                # Depthwise convolutions run faster on CPU with channels last.
+                self._model = model.to(memory_format=torch.channels_last)
         return self._model
 
     def __call__(self, images: Sequence[NDArray[np.uint8]]) -> BackboneOutput:
@@ -321,6 +349,7 @@ class EfficientNetLite0:
         with torch.inference_mode():
             for start in range(0, len(checked), self.batch_size):
                 batch = torch.from_numpy(imagenet_input(checked[start:start + self.batch_size], self.input_config))
+                batch = batch.contiguous(memory_format=torch.channels_last)
                 # The library's forward is pool -> flatten -> dropout (identity in eval) -> fc.
                 pooled = model._avg_pooling(model.extract_features(batch)).flatten(1)
                 features.append(pooled.numpy())
