@@ -130,9 +130,10 @@ class FitOptions:
         than ``density_ratio`` times the median such distance away are left out of the starts.
     refine_distance
         Residual of the refinement: ``"algebraic"`` (thesis eq. 3.3 throughout),
-        ``"euclidean"`` (first-order distance to the surface, unbiased under noise on every
-        part of the surface), or ``"auto"``: Euclidean for complete clouds, eq. 3.3 for single
-        views, whose volume factor keeps the unseen side compact.
+        ``"euclidean"`` (first-order distance to the surface: an offset along the normal
+        counts the same wherever it lies, which keeps the fit on the true shape under heavy
+        noise), or ``"auto"``: Euclidean for complete clouds, eq. 3.3 for single views, whose
+        volume factor keeps the unseen side compact.
     free_space_budget
         Most observed points the refinement puts free space in front of; the refinement uses
         at most twice this many free-space points (the screening: ``screen_points``).
