@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 from typing import Any
 
@@ -130,15 +130,7 @@ class GraspPlan:
                 "n_points": region.n_points,
                 "mean_density": region.mean_density,
                 "score": region.score,
-                "pose": {
-                    "frame_id": pose.frame_id,
-                    "position_m": pose.position_m.tolist(),
-                    "quaternion_xyzw": pose.quaternion_xyzw.tolist(),
-                    "approach": pose.approach.tolist(),
-                    "closing_axis": pose.closing_axis.tolist(),
-                    "width_m": pose.width_m,
-                    "feasible": pose.feasible,
-                },
+                "pose": pose.to_dict(),
             }
             for rank, (region, pose) in enumerate(zip(self.regions, self.poses, strict=True), start=1)
         ]
@@ -281,7 +273,6 @@ class RankedRegion:
     slabs: tuple[int, ...]
 
     def to_dict(self, rank: int) -> dict[str, Any]:
-        pose = self.pose
         return {
             "rank": rank,
             "score": self.score,
@@ -291,10 +282,7 @@ class RankedRegion:
             "n_points": self.region.n_points,
             "height_m": self.height_m,
             "slabs": list(self.slabs),
-            "pose": {"frame_id": pose.frame_id, "position_m": pose.position_m.tolist(),
-                     "quaternion_xyzw": pose.quaternion_xyzw.tolist(), "approach": pose.approach.tolist(),
-                     "closing_axis": pose.closing_axis.tolist(), "width_m": pose.width_m,
-                     "feasible": pose.feasible},
+            "pose": self.pose.to_dict(),
         }
 
 
@@ -319,18 +307,24 @@ class ConstrainedGrasps:
     reason: str
 
 
-def _ranked(regions: Sequence[GraspRegion], candidates: GraspCandidates, superquadric: SuperquadricFit,
-            hand: HandProfile, slab_of: NDArray[np.int64], band: tuple[int, ...], plane: SupportPlane | None,
-            frame_id: str, pose_options: PoseOptions, scoring: ScoringOptions) -> tuple[RankedRegion, ...]:
+def _region_poses(regions: Sequence[GraspRegion], candidates: GraspCandidates, superquadric: SuperquadricFit,
+                  hand: HandProfile, plane: SupportPlane | None, frame_id: str,
+                  pose_options: PoseOptions) -> tuple[GraspPose, ...]:
     if not regions:
         return ()
-    centroids = np.array([r.centroid_m for r in regions])
     # The hand goes to the region's candidate nearest its centroid: the centroid of a curved
     # patch lies inside the object, and that of a patch round the whole object near its centre.
     anchors = np.array([candidates.points_m[r.point_indices][
         np.argmin(np.linalg.norm(candidates.points_m[r.point_indices] - r.centroid_m, axis=1))] for r in regions])
-    poses = hand_poses(anchors, superquadric, hand, frame_id=frame_id,
-                       support_normal=None if plane is None else plane.normal, options=pose_options)
+    return tuple(hand_poses(anchors, superquadric, hand, frame_id=frame_id,
+                            support_normal=None if plane is None else plane.normal, options=pose_options))
+
+
+def _ranked(regions: Sequence[GraspRegion], poses: Sequence[GraspPose], slab_of: NDArray[np.int64],
+            band: tuple[int, ...], plane: SupportPlane | None, scoring: ScoringOptions) -> tuple[RankedRegion, ...]:
+    if not regions:
+        return ()
+    centroids = np.array([r.centroid_m for r in regions])
     heights = None if plane is None else heights_above(centroids, plane.normal, plane.offset_m)
     allowed = np.isin(slab_of, band)
     out = []
@@ -360,19 +354,18 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
     slab_of = slab_indices(candidates.points_m, vertical, n_slabs=slab_options.n_slabs)
     sectors = sector_indices(candidates.points_m, superquadric.translation, vertical,
                              sector_rad=slab_options.sector_rad)
-    relaxed = RegionOptions(diameter_m=region_options.diameter_m, min_points=0,
-                            link_radius_m=region_options.link_radius_m)
+    relaxed = replace(region_options, min_points=0)
     every = tuple(range(slab_options.n_slabs))
     dense = find_regions(candidates, options=region_options)
     if not dense:  # no dense spot anywhere: every candidate may hold the hand, one side at a time
         dense = find_regions(candidates, options=relaxed, groups=sectors)
+    dense_poses = _region_poses(dense, candidates, superquadric, hand, support_plane, frame_id, pose_options)
     # The thesis's regions: ranked by density alone, the other factors reported but not applied.
-    before = _ranked(dense, candidates, superquadric, hand, slab_of, every, support_plane, frame_id, pose_options,
-                     ScoringOptions(clearance_m=scoring.clearance_m, infeasible_factor=1.0))
+    before = _ranked(dense, dense_poses, slab_of, every, support_plane,
+                     replace(scoring, infeasible_factor=1.0))
     before = tuple(sorted(before, key=lambda r: -r.density))
     if not contain:
-        after = _ranked(dense, candidates, superquadric, hand, slab_of, every, support_plane, frame_id,
-                        pose_options, scoring)
+        after = _ranked(dense, dense_poses, slab_of, every, support_plane, scoring)
         return ConstrainedGrasps(before, after, vertical, slab_of, every, False,
                                  "not to contain: dense regions, ranked by the combined score")
     band = central_slabs(slab_options)
@@ -383,8 +376,8 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
         regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
         reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
                   "so every candidate there was allowed")
-    after = _ranked(regions, candidates, superquadric, hand, slab_of, band, support_plane, frame_id, pose_options,
-                    scoring)
+    poses = _region_poses(regions, candidates, superquadric, hand, support_plane, frame_id, pose_options)
+    after = _ranked(regions, poses, slab_of, band, support_plane, scoring)
     return ConstrainedGrasps(before, after, vertical, slab_of, band, True, reason)
 
 

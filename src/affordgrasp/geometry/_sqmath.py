@@ -36,6 +36,11 @@ class LogTerms:
     beta: NDArray[np.float64]
     dlogf_dl: NDArray[np.float64]  # (..., n, 3): d log F / d l_j
 
+    @property
+    def gradient(self) -> NDArray[np.float64]:
+        """(..., n, 3) ``grad_p log F``: ``d log F / d l_j`` over ``p_j``, as ``l_j = log(|p_j| / a_j)``."""
+        return self.dlogf_dl / self.p_safe
+
 
 def log_terms(
     p_obj: NDArray[np.float64], scale: NDArray[np.float64], exponents: NDArray[np.float64]
@@ -93,6 +98,5 @@ def unit_normals(
 
     The normalised gradient of ``log F``; arguments as for :func:`log_terms`.
     """
-    terms = log_terms(p_obj, scale, exponents)
-    gradient = terms.dlogf_dl / terms.p_safe
+    gradient = log_terms(p_obj, scale, exponents).gradient
     return gradient / np.linalg.norm(gradient, axis=-1, keepdims=True)

@@ -447,10 +447,10 @@ class _Seen:
     """
 
     def __init__(
-        self, tree: cKDTree, observed: NDArray[np.float64], viewpoint: NDArray[np.float64],
-        facing: NDArray[np.bool_], weight: NDArray[np.float64], tolerance_m: NDArray[np.float64],
+        self, tree: cKDTree, observed: NDArray[np.float64], facing: NDArray[np.bool_],
+        weight: NDArray[np.float64], tolerance_m: NDArray[np.float64],
     ) -> None:
-        self.tree, self.observed, self.viewpoint = tree, observed, viewpoint
+        self.tree, self.observed = tree, observed
         self.facing, self.weight, self.tolerance_m = facing, weight, tolerance_m
 
     @classmethod
@@ -459,19 +459,19 @@ class _Seen:
         weight: NDArray[np.float64], tolerance_m: NDArray[np.float64],
     ) -> _Seen:
         q, _, _ = _grid_points(states)
-        points = states.t[:, None, :] + q @ states.rot.transpose(0, 2, 1)
+        points = _cloud_points(states, q)
         normals = unit_normals(q, states.scale[:, None, :], states.exps[:, None, :]) @ states.rot.transpose(0, 2, 1)
         facing = np.einsum("skj,skj->sk", normals, viewpoint - points) > 0
-        return cls(tree, observed, viewpoint, facing, weight, tolerance_m)
+        return cls(tree, observed, facing, weight, tolerance_m)
 
     def take(self, index: NDArray[np.int64]) -> _Seen:
-        return _Seen(self.tree, self.observed, self.viewpoint, self.facing[index], self.weight[index], self.tolerance_m[index])
+        return _Seen(self.tree, self.observed, self.facing[index], self.weight[index], self.tolerance_m[index])
 
     def residuals(
         self, states: _States, *, jacobian: bool
     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         q, dq_de1, dq_de2 = _grid_points(states)
-        points = states.t[:, None, :] + q @ states.rot.transpose(0, 2, 1)
+        points = _cloud_points(states, q)
         # Only samples facing the camera need their nearest observed point.
         distance = np.zeros(points.shape[:2])
         nearest = np.zeros(points.shape[:2], dtype=np.int64)
@@ -567,6 +567,11 @@ def _object_points(states: _States, points: NDArray[np.float64]) -> NDArray[np.f
     return (points[None, :, :] - states.t[:, None, :]) @ states.rot
 
 
+def _cloud_points(states: _States, points_obj: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(S, k, 3) ``x = t + R p_obj`` of each state's (S, k, 3) object-frame points."""
+    return states.t[:, None, :] + points_obj @ states.rot.transpose(0, 2, 1)
+
+
 def _distance_rows(
     states: _States,
     p: NDArray[np.float64],
@@ -613,13 +618,17 @@ def _distance_rows(
     dlogg_de1 = terms.log_f - terms.alpha * (e2 / e1) * terms.log_s - (1 - terms.alpha) * terms.log_w
     dlogg_de2 = terms.alpha * (terms.log_s - terms.beta * terms.log_u - (1 - terms.beta) * terms.log_v)
     jac = np.empty(r.shape + (_N_PARAMS,))
-    outer = 0.5 * norm * inv_sqrt_g  # dr / d log G of the radial distance
+    dr_dp = np.empty(p.shape)
+    # Rows measured by eq. 3.3 or radially are functions of log G (and |p|); Euclidean rows
+    # get their own derivatives below.
+    by_log_g = slice(n_first, None) if kind == "euclidean" else slice(None)
+    outer = 0.5 * norm[:, by_log_g] * inv_sqrt_g[:, by_log_g]  # dr / d log G of the radial distance
     if kind == "algebraic":
         outer[:, first] = volume * g[:, first]
-    dr_dp = outer[..., None] * dlogg_dl / terms.p_safe
-    jac[..., 0:3] = -outer[..., None] * dlogg_dl / scale
-    jac[..., 3] = outer * dlogg_de1
-    jac[..., 4] = outer * dlogg_de2
+    dr_dp[:, by_log_g] = outer[..., None] * dlogg_dl[:, by_log_g] / terms.p_safe[:, by_log_g]
+    jac[:, by_log_g, 0:3] = -outer[..., None] * dlogg_dl[:, by_log_g] / scale
+    jac[:, by_log_g, 3] = outer * dlogg_de1[:, by_log_g]
+    jac[:, by_log_g, 4] = outer * dlogg_de2[:, by_log_g]
     # The radial distance's |p| moves with the point too; the rotation columns below cancel
     # that part, as they should (rotations about the centre keep |p|).
     radial = slice(0 if kind == "radial" else n_first, None)
@@ -650,7 +659,7 @@ def _euclidean_distance(
     2 / e1``, so ``A / B`` is the radial distance ``|p| (1 - G^-1/2)`` times the cosine between
     ``p`` and the normal.
     """
-    grad = terms.dlogf_dl / terms.p_safe
+    grad = terms.gradient
     big_b = np.sqrt(np.einsum("...j,...j->...", grad, grad))
     big_a = (2.0 / e1) * (1.0 - inv_sqrt_g)
     return big_a / big_b, (big_a, big_b, grad)
@@ -1061,8 +1070,7 @@ def _free_space_near(states: _States, free_space: NDArray[np.float64], margin: f
     """(m,) bool: free-space points with ``F^e1 < margin`` for at least one state."""
     if free_space.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    p = (free_space[None, :, :] - states.t[:, None, :]) @ states.rot
-    log_f = log_inside_outside(p, states.scale[:, None, :], states.exps[:, None, :])
+    log_f = log_inside_outside(_object_points(states, free_space), states.scale[:, None, :], states.exps[:, None, :])
     return np.any(states.exps[:, None, 0] * log_f < np.log(margin), axis=0)
 
 

@@ -156,6 +156,19 @@ class GraspPose:
         for name in _POSE_ARRAYS:
             getattr(self, name).setflags(write=False)
 
+    def to_dict(self) -> dict[str, Any]:
+        """The pose as JSON-ready values: frame, position (m), quaternion (x y z w), approach,
+        closing axis, width (m) and whether the hand can close there."""
+        return {
+            "frame_id": self.frame_id,
+            "position_m": self.position_m.tolist(),
+            "quaternion_xyzw": self.quaternion_xyzw.tolist(),
+            "approach": self.approach.tolist(),
+            "closing_axis": self.closing_axis.tolist(),
+            "width_m": self.width_m,
+            "feasible": self.feasible,
+        }
+
 
 @dataclass(frozen=True)
 class PoseOptions:
