@@ -70,6 +70,7 @@ from importlib import util
 from types import MappingProxyType
 from typing import Any, Generic, Protocol, TypeVar
 
+from affordgrasp._checks import check_count
 from affordgrasp.errors import AffordGraspError, InputError
 
 __all__ = ["EXECUTORS", "Executor", "ItemResult", "LocalExecutor", "ProcessExecutor", "Progress", "RayExecutor",
@@ -257,11 +258,6 @@ def _run_in_process(payload: bytes) -> bytes:
 
 
 # -- what runs in the caller -----------------------------------------------------------------------
-def _check_count(value: Any, what: str) -> None:
-    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-        raise InputError(f"expected {what} as an integer >= 1 or None, got {value!r}")
-
-
 class _Collector:
     """Outcomes in input order, with the progress calls."""
 
@@ -325,7 +321,7 @@ class ProcessExecutor:
     """
 
     def __init__(self, workers: int | None = None, *, start_method: str = "spawn") -> None:
-        _check_count(workers, "workers")
+        check_count(workers, "workers", allow_none=True)
         if start_method not in _START_METHODS:
             raise InputError(f"expected start_method in {', '.join(_START_METHODS)}, got {start_method!r}")
         self.workers = workers if workers is not None else (os.cpu_count() or 1)
@@ -401,7 +397,7 @@ class RayExecutor:
     """
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
-        _check_count(num_cpus, "num_cpus")
+        check_count(num_cpus, "num_cpus", allow_none=True)
         if util.find_spec("ray") is None:
             raise InputError(f"expected Ray installed for the ray executor ({_RAY_INSTALL}), got no module 'ray'")
         self.address = address

@@ -67,6 +67,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from affordgrasp._checks import check_count
 from affordgrasp.datasets._assets import ObjectAnnotation, ObjectAsset, catalogue, placement_pose, posed_mesh
 from affordgrasp.datasets._inspect import InspectReport, Skipped, load_image_array
 from affordgrasp.datasets._render import (
@@ -553,8 +554,7 @@ def build_builtin(
     """
     from affordgrasp.datasets._render import TabletopScene  # needs pybullet
 
-    if isinstance(views, bool) or not isinstance(views, int) or views < 1:
-        raise InputError(f"expected views as an integer >= 1, got {views!r}")
+    check_count(views, "views")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InputError(f"expected seed as an integer >= 0, got {seed!r}")
     elevations = tuple(float(e) for e in elevations_deg)

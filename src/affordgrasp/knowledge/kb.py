@@ -41,6 +41,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from affordgrasp._checks import check_count
 from affordgrasp.errors import InputError, UnknownLabelError
 from affordgrasp.knowledge.evidence import LabelledObservation, Observation
 from affordgrasp.knowledge.schema import Schema
@@ -154,9 +155,7 @@ class KnowledgeBase:
                  tree_min_samples_leaf: int = 2, random_state: int = 0) -> None:
         if not 0.0 < threshold <= 1.0:
             raise InputError(f"expected threshold in (0, 1], got {threshold!r}")
-        if isinstance(tree_min_samples_leaf, bool) or not isinstance(tree_min_samples_leaf, int) \
-                or tree_min_samples_leaf < 1:
-            raise InputError(f"expected tree_min_samples_leaf as an integer >= 1, got {tree_min_samples_leaf!r}")
+        check_count(tree_min_samples_leaf, "tree_min_samples_leaf")
         self.schema = schema
         self.smoothing = smoothing
         self.threshold = threshold
@@ -181,7 +180,6 @@ class KnowledgeBase:
 
         self.likelihood_pos_: dict[str, NDArray[np.float64]] = {}
         self.likelihood_neg_: dict[str, NDArray[np.float64]] = {}
-        self.entity_marginal_: dict[str, NDArray[np.float64]] = {}
         for attribute in schema.attributes:
             seen = np.array([attribute.name in item.observation.posteriors for item in labelled])
             rows = np.array([item.observation.posteriors[attribute.name].probabilities
@@ -191,8 +189,6 @@ class KnowledgeBase:
             neg = _soft_counts(rows, 1.0 - targets[seen]) + alpha
             self.likelihood_pos_[attribute.name] = pos / pos.sum(axis=1, keepdims=True)
             self.likelihood_neg_[attribute.name] = neg / neg.sum(axis=1, keepdims=True)
-            marginal = rows.sum(axis=0) + alpha
-            self.entity_marginal_[attribute.name] = marginal / marginal.sum()
         self.prior_ = (targets.sum(axis=0) + alpha) / (len(labelled) + 2.0 * alpha)
 
         # Psi between consecutive attributes, then from the last attribute to the affordances.
@@ -220,11 +216,9 @@ class KnowledgeBase:
                                       np.nansum(np.where(observed, features, 0.0), axis=0)
                                       / np.maximum(observed.sum(axis=0), 1), 0.0)
         features = np.where(observed, features, self.feature_mean_)
-        self.tree_targets_ = targets >= 0.5
         self.tree_ = DecisionTreeClassifier(min_samples_leaf=self.tree_min_samples_leaf,
                                             random_state=self.random_state)
-        self.tree_.fit(features, self.tree_targets_.astype(int))
-        self.n_observations_ = len(labelled)
+        self.tree_.fit(features, (targets >= 0.5).astype(int))
         self.training_ = tuple(labelled)
         return self
 
@@ -380,7 +374,7 @@ class KnowledgeBase:
     def describe(self) -> Mapping[str, Any]:
         """Counts for a summary."""
         self._check_fitted()
-        return {"schema": self.schema.name, "observations": self.n_observations_,
+        return {"schema": self.schema.name, "observations": len(self.training_),
                 "entities": sum(len(a.entities) for a in self.schema.attributes) + len(self.schema.affordances),
                 "relations": len(self.relations()), "tree_leaves": int(self.tree_.get_n_leaves())}
 

@@ -193,14 +193,16 @@ def load_kb(path: str | Path) -> KnowledgeBase:
             raise DatasetError(f"{path}: expected ag:{predicate.split(':')[-1]} on ag:kb, got none")
         return found.toPython()
 
-    if value(ag.formatVersion) != FORMAT_VERSION:
-        raise DatasetError(f"{path}: expected knowledge-base format {FORMAT_VERSION}, got {value(ag.formatVersion)}")
+    version = value(ag.formatVersion)
+    if version != FORMAT_VERSION:
+        raise DatasetError(f"{path}: expected knowledge-base format {FORMAT_VERSION}, got {version}")
     schema = _schema_of(graph, path)
+    _, RDF, RDFS, _ = _rdf()
     try:
         rows = []
-        for obs in graph.subjects(_rdf()[1].type, ag.Object):
+        for obs in graph.subjects(RDF.type, ag.Object):
             index = int(graph.value(obs, ag["index"]).toPython())
-            name = str(graph.value(obs, _rdf()[2].label))
+            name = str(graph.value(obs, RDFS.label))
             posteriors = {
                 attr: AttributePosterior(attr, schema.attribute(attr).entities, np.array(entry["p"]),
                                          entry["source"])

@@ -56,6 +56,7 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
+from affordgrasp._checks import check_count
 from affordgrasp.errors import InputError
 from affordgrasp.io.files import atomic_write
 
@@ -203,8 +204,7 @@ class ImageNetInput:
     std_rgb: tuple[float, float, float] = (0.229, 0.224, 0.225)
 
     def __post_init__(self) -> None:
-        if isinstance(self.input_size_px, bool) or not isinstance(self.input_size_px, int) or self.input_size_px < 1:
-            raise InputError(f"expected input_size_px as an integer >= 1, got {self.input_size_px!r}")
+        check_count(self.input_size_px, "input_size_px")
         if not 0 < self.object_fraction <= 1:
             raise InputError(f"expected object_fraction in (0, 1], got {self.object_fraction}")
         if len(self.mean_rgb) != 3 or len(self.std_rgb) != 3 or min(self.std_rgb) <= 0:
@@ -238,13 +238,6 @@ def imagenet_input(images: Sequence[NDArray[np.uint8]],
         normalised = (resized.astype(np.float32) - 255.0 * mean) * scale
         batch[i, :, top:top + new_h, left:left + new_w] = normalised.transpose(2, 0, 1)
     return batch
-
-
-def _check_count(value: Any, what: str, *, allow_none: bool = False) -> None:
-    if allow_none and value is None:
-        return
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise InputError(f"expected {what} as an integer >= 1{' or None' if allow_none else ''}, got {value!r}")
 
 
 def _fold_batch_norms(model: Any) -> Any:
@@ -304,8 +297,8 @@ class EfficientNetLite0:
     _WEIGHTS_TAG = "57934424"
 
     def __init__(self, *, batch_size: int = 16, num_threads: int | None = None) -> None:
-        _check_count(batch_size, "batch_size")
-        _check_count(num_threads, "num_threads", allow_none=True)
+        check_count(batch_size, "batch_size")
+        check_count(num_threads, "num_threads", allow_none=True)
         self.batch_size = batch_size
         self.num_threads = num_threads
         self._model: Any = None

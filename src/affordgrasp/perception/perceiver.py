@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from affordgrasp._checks import check_count
 from affordgrasp.errors import InputError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.knowledge.evidence import AttributePosterior, Observation
@@ -63,8 +64,7 @@ class PerceptionOptions:
     fusion: FusionOptions = field(default_factory=FusionOptions)
 
     def __post_init__(self) -> None:
-        if isinstance(self.scene_grid, bool) or not isinstance(self.scene_grid, int) or self.scene_grid < 1:
-            raise InputError(f"expected scene_grid as an integer >= 1, got {self.scene_grid!r}")
+        check_count(self.scene_grid, "scene_grid")
 
 
 def scene_tiles(image: NDArray[np.uint8], grid: int) -> list[NDArray[np.uint8]]:
@@ -94,7 +94,7 @@ class AttributePerceiver:
         if model is not None and backbone is not None and model.backbone != backbone.name:
             raise InputError(f"expected the backbone the heads were trained on ({model.backbone}), "
                              f"got {backbone.name}")
-        if model is not None and model.schema.to_dict() != schema.to_dict():
+        if model is not None and model.schema != schema:
             raise InputError(f"expected heads trained on schema {schema.name!r}, got {model.schema.name!r}")
         self.schema = schema
         self.model = model

@@ -24,12 +24,10 @@ from affordgrasp.errors import InputError, UnknownLabelError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.knowledge.evidence import AttributePosterior
 from affordgrasp.knowledge.schema import Attribute, Schema
-from affordgrasp.perception.imagenet import ImageNetTable, category_weights, room_weights
+from affordgrasp.perception.imagenet import N_CLASSES, ImageNetTable, category_weights, room_weights
 
 __all__ = ["ShapeRules", "SourceOptions", "shape_from_superquadric", "category_from_imagenet",
            "environment_from_imagenet", "environment_from_room", "check_room"]
-
-SHAPE_ENTITIES = ("box", "cylinder", "irregular", "long", "round")
 
 
 @dataclass(frozen=True)
@@ -96,9 +94,6 @@ def _sigmoid(x: float) -> float:
 def _over(attribute: Attribute, scores: dict[str, float], floor: float, source: str,
           reason: str) -> AttributePosterior | None:
     """Scores on named entities -> posterior over the attribute's entities, with a floor."""
-    known = [e for e in attribute.entities if e in scores]
-    if not known:
-        return None
     p = np.array([scores.get(e, 0.0) for e in attribute.entities], dtype=np.float64)
     if p.sum() <= 0.0:
         return None
@@ -142,8 +137,8 @@ def shape_from_superquadric(attribute: Attribute, superquadric: Superquadric, *,
 
 def _check_probs(probs: ArrayLike) -> NDArray[np.float64]:
     p = np.asarray(probs, dtype=np.float64)
-    if p.shape != (1000,) or not np.all(np.isfinite(p)) or np.any(p < 0.0):
-        raise InputError(f"expected 1000 non-negative ImageNet probabilities, got shape {p.shape}")
+    if p.shape != (N_CLASSES,) or not np.all(np.isfinite(p)) or np.any(p < 0.0):
+        raise InputError(f"expected {N_CLASSES} non-negative ImageNet probabilities, got shape {p.shape}")
     return p / max(p.sum(), np.finfo(float).tiny)
 
 
