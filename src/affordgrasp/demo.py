@@ -28,6 +28,7 @@ from affordgrasp.batch import predict_builtin_view
 from affordgrasp.datasets.builtin import BuiltinDataset
 from affordgrasp.datasets.labelled import labelled_images
 from affordgrasp.errors import DatasetError
+from affordgrasp.evaluation.tables import MISSING, format_percent
 from affordgrasp.geometry.hand import HandProfile, hand_superquadric
 from affordgrasp.geometry.slabs import central_slabs
 from affordgrasp.knowledge.evidence import observations_from_annotations
@@ -202,16 +203,21 @@ def _tables(summary: DemoSummary) -> list[ReportTable]:
     accuracy = ReportTable(
         "Affordance top-1 accuracy on the held-out views (view 0, three elevations)",
         ("environment", "top-1", "views"),
-        (("without (no room)", f"{100 * summary.accuracy(with_room=False):.1f} %", str(len(summary.objects))),
-         ("with (room named)", f"{100 * summary.accuracy(with_room=True):.1f} %", str(len(summary.objects))),
+        (("without (no room)", format_percent(summary.accuracy(with_room=False)), str(len(summary.objects))),
+         ("with (room named)", format_percent(summary.accuracy(with_room=True)), str(len(summary.objects))),
          ("containers held on the central band", f"{held} of {meant}", str(meant))))
     rows = tuple((o.name, f"{o.elevation_deg:g}", ", ".join(o.truth), o.best_with_room, o.best_without_room,
-                  "yes" if o.contain else "no", "-" if not o.top_slabs else f"{min(o.top_slabs)}-{max(o.top_slabs)}",
-                  "-" if o.in_band is None else ("yes" if o.in_band else "no"), f"{1e3 * o.timings_s['total']:.0f}")
+                  "yes" if o.contain else "no", _slab_range(o),
+                  MISSING if o.in_band is None else ("yes" if o.in_band else "no"), f"{1e3 * o.timings_s['total']:.0f}")
                  for o in summary.objects)
     per_view = ReportTable("Per view", ("object", "elevation deg", "annotated", "best (room named)", "best (no room)",
                                         "contain", "top slabs", "in band", "ms"), rows)
     return [accuracy, _same_shape(summary), per_view]
+
+
+def _slab_range(o: DemoObject) -> str:
+    """Lowest to highest slab of the best region after the constraint, ``MISSING`` without one."""
+    return MISSING if not o.top_slabs else f"{min(o.top_slabs)}-{max(o.top_slabs)}"
 
 
 def _same_shape(summary: DemoSummary) -> ReportTable:
@@ -225,7 +231,6 @@ def _same_shape(summary: DemoSummary) -> ReportTable:
         if len({o.truth[0] for o in objects}) < 2:
             continue
         for o in objects:
-            rows.append((shape, o.name, ", ".join(o.truth), o.best_with_room,
-                         "-" if not o.top_slabs else f"{min(o.top_slabs)}-{max(o.top_slabs)}"))
+            rows.append((shape, o.name, ", ".join(o.truth), o.best_with_room, _slab_range(o)))
     return ReportTable("Same shape, different affordance (thesis 5.3; 45 degree views)",
                        ("annotated shape", "object", "annotated", "best (room named)", "top region slabs"), tuple(rows))

@@ -39,11 +39,16 @@ def reported_errors() -> Iterator[None]:
         raise typer.Exit(EXIT_FAILED) from None
 
 
+def warn(text: str) -> None:
+    """One ``warning: ...`` line on stderr, printed as is (no markup, never wrapped)."""
+    err_console.print(f"warning: {text}", markup=False, soft_wrap=True)
+
+
 class _WarningLine(logging.Handler):
     """The library's warnings as ``warning: ...`` lines on stderr."""
 
     def emit(self, record: logging.LogRecord) -> None:
-        err_console.print(f"warning: {record.getMessage()}", markup=False, soft_wrap=True)
+        warn(record.getMessage())
 
 
 def show_library_warnings() -> None:

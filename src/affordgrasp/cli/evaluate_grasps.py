@@ -42,17 +42,12 @@ def _pipeline() -> Any:
     return Pipeline(builtin_knowledge_base(), options=options)
 
 
-def _write(evaluation: Any, out: Path) -> dict[str, Path]:
-    from affordgrasp.evaluation.grasps import grasp_table, image_table
-    from affordgrasp.evaluation.tables import to_markdown, write_csv
-    from affordgrasp.io.files import atomic_write
+def _write(evaluation: Any, table: Any, out: Path) -> dict[str, Path]:
+    from affordgrasp.evaluation.grasps import image_table
+    from affordgrasp.evaluation.tables import write_csv, write_table
 
     out.mkdir(parents=True, exist_ok=True)
-    table = grasp_table(evaluation)
-    markdown = (to_markdown(table) + "\n").encode("utf-8")
-    atomic_write(out / f"{TABLE_NAME}.md", lambda stream: stream.write(markdown))
-    return {f"{TABLE_NAME}.md": out / f"{TABLE_NAME}.md",
-            f"{TABLE_NAME}.csv": write_csv(table, out / f"{TABLE_NAME}.csv"),
+    return {**write_table(table, out, TABLE_NAME),
             f"{PER_IMAGE_NAME}.csv": write_csv(image_table(evaluation), out / f"{PER_IMAGE_NAME}.csv")}
 
 
@@ -76,13 +71,13 @@ def evaluate_grasps_command(
         with progress_bar() as progress:
             evaluation = evaluate_cornell(dataset, pipeline, options=GraspEvaluationOptions(seed=seed), limit=limit,
                                           progress=staged_progress(progress))
-        written = _write(evaluation, out)
+        table = grasp_table(evaluation)
+        written = _write(evaluation, table, out)
     if json_output:
         print_json({"data": data_format.value, **evaluation.to_dict(),
                     "skipped": [{"path": s.path, "reason": s.reason} for s in dataset.skipped],
                     "files": {k: str(v) for k, v in written.items()}})
         return
-    table = grasp_table(evaluation)
     shown = Table(title=Text(table.title))
     for column in table.columns:
         shown.add_column(column, justify="left" if column == "metric" else "right")

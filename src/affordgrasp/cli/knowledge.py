@@ -18,6 +18,7 @@ from affordgrasp.cli._common import (
     progress_bar,
     reported_errors,
     staged_progress,
+    warn,
 )
 from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import DatasetError, InputError
@@ -144,7 +145,7 @@ def _evidence(path: Path) -> Any:
 
     database = read_evidence(path)
     for skipped in database.skipped:
-        err_console.print(f"warning: {skipped.path}: {skipped.reason}", markup=False, soft_wrap=True)
+        warn(f"{skipped.path}: {skipped.reason}")
     return database
 
 

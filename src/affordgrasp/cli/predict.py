@@ -15,7 +15,7 @@ from rich.table import Table
 from rich.text import Text
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import _jsonable, console, err_console, print_json, progress_bar, reported_errors
+from affordgrasp.cli._common import _jsonable, console, err_console, print_json, progress_bar, reported_errors, warn
 from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load, _parse_point
 from affordgrasp.cli.knowledge import _RAY_ADDRESS, _WORKERS, ExecutorName, ReasonerName, _executor
 from affordgrasp.errors import AffordGraspError, CloudFormatError, DatasetError, InputError
@@ -216,7 +216,7 @@ def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | N
             lines.append(json.dumps(result.value, allow_nan=False))
         else:
             failed.append({"view": name, "error": result.error})
-            err_console.print(f"warning: {name}: {result.error}", markup=False, soft_wrap=True)
+            warn(f"{name}: {result.error}")
     if not lines:
         raise DatasetError(f"expected at least one view of {root} to be predicted, got none ({len(failed)} failed)")
     if out is not None:
@@ -258,8 +258,7 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
         nonlocal shown
         for skip in observations.skipped[shown:]:
             stamp = "" if skip.stamp_ns is None else f" (stamp {skip.stamp_ns} ns)"
-            err_console.print(f"warning: skipped {skip.topic} message {skip.index}{stamp}: {skip.reason}",
-                              markup=False, soft_wrap=True)
+            warn(f"skipped {skip.topic} message {skip.index}{stamp}: {skip.reason}")
         shown = len(observations.skipped)
 
     def predictions() -> Any:
@@ -274,8 +273,7 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
                                           name=f"{bag.name}:{observation.index}", rng=np.random.default_rng(seed))
             except AffordGraspError as exc:
                 failed.append(observation.index)
-                err_console.print(f"warning: {cloud_topic} message {observation.index}: {exc}", markup=False,
-                                  soft_wrap=True)
+                warn(f"{cloud_topic} message {observation.index}: {exc}")
                 continue
             predicted += 1
             _bag_line(observation, result, json_output)

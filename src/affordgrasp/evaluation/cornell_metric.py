@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from affordgrasp.datasets._render import CameraIntrinsics
+from affordgrasp.datasets._render import CameraIntrinsics, transform_points
 from affordgrasp.datasets.cornell import IMAGE_SHAPE_PX, index_to_row_col
 from affordgrasp.errors import DegenerateCloudError, FitError, InputError
 
@@ -53,6 +53,7 @@ __all__ = [
     "PinholeCamera",
     "angle_difference_rad",
     "fit_camera",
+    "nearest_distance_m",
     "organised_points",
     "point_match",
     "project_grasp",
@@ -244,21 +245,28 @@ def rectangle_match(pred: GraspRectangle, truths: Sequence[GraspRectangle], *,
 
 # -------------------------------------------------------------------------------- point metric
 
-def point_match(pred_centre_m: ArrayLike, truth_centres_m: ArrayLike, *,
-                tolerance_m: float = DEFAULT_OPTIONS.tolerance_m) -> bool:
-    """The thesis's point metric: is the grasp centre (3,) within ``tolerance_m`` of some
-    labelled rectangle's centre ((n, 3), same frame, metres; NaN rows, centres without a
-    cloud point, are skipped)?"""
+def nearest_distance_m(pred_centre_m: ArrayLike, truth_centres_m: ArrayLike) -> float | None:
+    """Distance from the grasp centre (3,) to the nearest labelled rectangle's centre ((n, 3),
+    same frame, metres; NaN rows, centres without a cloud point, are skipped), None when no
+    centre is known."""
     pred = np.asarray(pred_centre_m, dtype=np.float64)
     truths = np.asarray(truth_centres_m, dtype=np.float64)
     if pred.shape != (3,) or not np.all(np.isfinite(pred)):
         raise InputError(f"expected the grasp centre as 3 finite numbers (metres), got {pred_centre_m!r}")
     if truths.size == 0:
-        return False
+        return None
     if truths.ndim != 2 or truths.shape[1] != 3:
         raise InputError(f"expected labelled centres as an (n, 3) array, got shape {truths.shape}")
     known = truths[np.all(np.isfinite(truths), axis=1)]
-    return len(known) > 0 and bool(np.min(np.linalg.norm(known - pred, axis=1)) <= tolerance_m)
+    return float(np.min(np.linalg.norm(known - pred, axis=1))) if len(known) else None
+
+
+def point_match(pred_centre_m: ArrayLike, truth_centres_m: ArrayLike, *,
+                tolerance_m: float = DEFAULT_OPTIONS.tolerance_m) -> bool:
+    """The thesis's point metric: is the grasp centre (3,) within ``tolerance_m`` of some
+    labelled rectangle's centre (see :func:`nearest_distance_m`)?"""
+    distance = nearest_distance_m(pred_centre_m, truth_centres_m)
+    return distance is not None and distance <= tolerance_m
 
 
 def organised_points(cloud: Cloud) -> NDArray[np.float64]:
@@ -324,8 +332,7 @@ class PinholeCamera:
 
     def to_camera(self, points_m: ArrayLike) -> NDArray[np.float64]:
         """(n, 3) points of the cloud frame in the camera frame, metres."""
-        points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-        return points @ self.cloud2camera[:3, :3].T + self.cloud2camera[:3, 3]
+        return transform_points(self.cloud2camera, np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
 
     def project(self, points_m: ArrayLike) -> NDArray[np.float64]:
         """(n, 2) pixels (x, y) of (n, 3) cloud-frame points; all must be in front of the camera."""
@@ -334,7 +341,12 @@ class PinholeCamera:
             raise InputError(f"expected points in front of the camera, got {int(np.sum(camera[:, 2] <= 0.0))} "
                              "at or behind it")
         k = self.intrinsics
-        return np.column_stack([k.fx * camera[:, 0] / camera[:, 2] + k.cx, k.fy * camera[:, 1] / camera[:, 2] + k.cy])
+        return _pinhole(camera, k.fx, k.fy, k.cx, k.cy)
+
+
+def _pinhole(camera_m: NDArray[np.float64], fx: float, fy: float, cx: float, cy: float) -> NDArray[np.float64]:
+    """(n, 2) pixels (x, y) of (n, 3) camera-frame points in front of the camera."""
+    return np.column_stack([fx * camera_m[:, 0] / camera_m[:, 2] + cx, fy * camera_m[:, 1] / camera_m[:, 2] + cy])
 
 
 def _normalising(points: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -418,8 +430,7 @@ def fit_camera(cloud: Cloud, *, options: CornellMetricOptions = DEFAULT_OPTIONS)
     def residuals(params: NDArray[np.float64]) -> NDArray[np.float64]:
         fx, fy, cx, cy = params[:4]
         camera = fit_points @ Rotation.from_rotvec(params[4:7]).as_matrix().T + params[7:]
-        projected = np.column_stack([fx * camera[:, 0] / camera[:, 2] + cx, fy * camera[:, 1] / camera[:, 2] + cy])
-        return (projected - fit_pixels).ravel()
+        return (_pinhole(camera, fx, fy, cx, cy) - fit_pixels).ravel()
 
     start = np.concatenate([[k[0, 0], k[1, 1], k[0, 2], k[1, 2]], Rotation.from_matrix(r).as_rotvec(), t])
     solution = least_squares(residuals, start, x_scale="jac", method="lm").x
@@ -430,10 +441,12 @@ def fit_camera(cloud: Cloud, *, options: CornellMetricOptions = DEFAULT_OPTIONS)
     pose[:3, :3] = Rotation.from_rotvec(solution[4:7]).as_matrix()
     pose[:3, 3] = solution[7:]
     camera = PinholeCamera(CameraIntrinsics(IMAGE_SHAPE_PX[1], IMAGE_SHAPE_PX[0], *map(float, solution[:4])), pose)
-    depth = camera.to_camera(points)[:, 2]
+    in_camera = camera.to_camera(points)
+    depth = in_camera[:, 2]
     if np.any(depth <= 0.0):
         raise FitError(f"expected every point in front of the fitted camera, got {int(np.sum(depth <= 0.0))} behind it")
-    rms = float(np.sqrt(np.mean(np.sum((camera.project(points) - pixels) ** 2, axis=1))))
+    k = camera.intrinsics
+    rms = float(np.sqrt(np.mean(np.sum((_pinhole(in_camera, k.fx, k.fy, k.cx, k.cy) - pixels) ** 2, axis=1))))
     logger.info("fitted camera fx=%.2f fy=%.2f cx=%.2f cy=%.2f (rms %.3f px over %d points)",
                 *solution[:4], rms, len(points))
     if rms > options.max_rms_px:

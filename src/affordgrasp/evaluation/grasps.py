@@ -53,13 +53,14 @@ from affordgrasp.evaluation.cornell_metric import (
     GraspRectangle,
     PinholeCamera,
     fit_camera,
+    nearest_distance_m,
     organised_points,
-    point_match,
     project_grasp,
     rectangle_centres_m,
     rectangle_match,
 )
 from affordgrasp.evaluation.tables import MISSING, Table, format_percent
+from affordgrasp.geometry.triangulation import close_pairs
 from affordgrasp.io.preprocess import PreprocessOptions, SupportPlane, preprocess
 from affordgrasp.pipeline import Pipeline, RankedRegion
 
@@ -212,7 +213,6 @@ def segment_object(points_m: ArrayLike, *, viewpoint_m: ArrayLike,
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
 
     points = np.asarray(points_m, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -235,7 +235,7 @@ def segment_object(points_m: ArrayLike, *, viewpoint_m: ArrayLike,
     cells, cell_of = np.unique(np.floor(points[candidates] / options.cluster_voxel_m).astype(np.int64), axis=0,
                                return_inverse=True)
     centres = (cells + 0.5) * options.cluster_voxel_m
-    pairs = cKDTree(centres).query_pairs(options.link_radius_m, output_type="ndarray")
+    pairs = close_pairs(centres, options.link_radius_m)
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(cells),) * 2)
     n_clusters, cell_labels = connected_components(graph, directed=False)
     labels = cell_labels[cell_of.ravel()]
@@ -428,11 +428,11 @@ def _score_image(sample: CornellSample, pipeline: Pipeline, options: GraspEvalua
         return failed("projection", str(exc))
     metric = options.metric
     positives, negatives = _labelled(sample.positives), _labelled(sample.negatives)
-    centre = rectangle_centres_m([rect], grid, max_distance_px=metric.max_centre_distance_px)[0]
-    truths = rectangle_centres_m(positives, grid, max_distance_px=metric.max_centre_distance_px)
-    known = truths[np.all(np.isfinite(truths), axis=1)]
+    # one nearest-pixel search for the drawn centre and the labelled ones
+    centres = rectangle_centres_m([rect, *positives], grid, max_distance_px=metric.max_centre_distance_px)
+    centre, truths = centres[0], centres[1:]
     lifted = bool(np.all(np.isfinite(centre)))
-    distance = float(np.min(np.linalg.norm(known - centre, axis=1))) if lifted and len(known) else None
+    distance = nearest_distance_m(centre, truths) if lifted else None
     notes = [] if positives else ["no positive rectangles"]
     if source == "before":
         notes.append("no region after the affordance constraint: the best one before it")
@@ -441,7 +441,7 @@ def _score_image(sample: CornellSample, pipeline: Pipeline, options: GraspEvalua
     return ImageResult(
         **base, rectangle=rect, source=source, grasp_point_m=np.array(pose.grasp_point_m),
         centre_m=centre if lifted else None, distance_m=distance,
-        point_hit=lifted and point_match(centre, truths, tolerance_m=metric.tolerance_m),
+        point_hit=distance is not None and distance <= metric.tolerance_m,
         rectangle_hit=rectangle_match(rect, positives, min_iou=metric.min_iou, max_angle_deg=metric.max_angle_deg),
         negative_hit=rectangle_match(rect, negatives, min_iou=metric.min_iou, max_angle_deg=metric.max_angle_deg),
         reason="; ".join(notes))

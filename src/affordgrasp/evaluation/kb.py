@@ -277,15 +277,16 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
                                                      items[i].name),
                                         {z: 1.0 for z in items[i].truth.affordances}) for i in train_idx]
         kb = KnowledgeBase(schema).fit(training)
+        tests = {int(i): _observation(schema, posteriors[i], condition, items[i].truth.environments[0], items[i].name)
+                 for i in test_idx}
+        if condition == "head":
+            observations = tests
         for reasoner in REASONERS:
             top1, top3 = [], []
             matrix = np.zeros((len(schema.affordances),) * 2, dtype=np.int64)
             for i in test_idx:
                 item = items[i]
-                observation = _observation(schema, posteriors[i], condition, item.truth.environments[0], item.name)
-                if condition == "head":
-                    observations[int(i)] = observation
-                prediction = kb.predict(observation, reasoner=reasoner)
+                prediction = kb.predict(tests[int(i)], reasoner=reasoner)
                 names = [a for a, _ in prediction.affordances]
                 truth = set(item.truth.affordances)
                 top1.append(names[0] in truth)

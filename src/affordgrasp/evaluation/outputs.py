@@ -11,8 +11,7 @@ from affordgrasp.evaluation.figures import (
     posterior_boxplots,
 )
 from affordgrasp.evaluation.kb import KBEvaluation
-from affordgrasp.evaluation.tables import affordance_table, attribute_table, to_markdown, write_csv, zero_shot_table
-from affordgrasp.io.files import atomic_write
+from affordgrasp.evaluation.tables import affordance_table, attribute_table, write_table, zero_shot_table
 
 __all__ = ["write_kb_outputs"]
 
@@ -27,10 +26,7 @@ def write_kb_outputs(evaluation: KBEvaluation, out_dir: str | Path) -> dict[str,
     for name, table in (("table_4_2_attributes", attribute_table(evaluation)),
                         ("figure_4_8_affordances", affordance_table(evaluation)),
                         ("table_5_2_zero_shot", zero_shot_table(evaluation))):
-        markdown = (to_markdown(table) + "\n").encode("utf-8")
-        atomic_write(out / f"{name}.md", lambda stream, data=markdown: stream.write(data))
-        written[f"{name}.md"] = out / f"{name}.md"
-        written[f"{name}.csv"] = write_csv(table, out / f"{name}.csv")
+        written.update(write_table(table, out, name))
     for name, draw in (("figure_4_7_posteriors", posterior_boxplots), ("figure_4_8_confusion", confusion_matrices),
                        ("figure_4_9_affordance_posteriors", affordance_boxplots),
                        ("figure_4_10_parallel_coordinates", parallel_coordinates)):

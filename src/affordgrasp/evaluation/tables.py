@@ -22,7 +22,7 @@ from affordgrasp.io.files import atomic_write
 from affordgrasp.report.model import ReportTable as Table
 
 __all__ = ["MISSING", "SOURCE_ORDER", "THESIS_ZERO_SHOT_ACCURACY", "Table", "affordance_table", "attribute_table",
-           "format_percent", "to_markdown", "write_csv", "zero_shot_table"]
+           "format_percent", "to_markdown", "write_csv", "write_table", "zero_shot_table"]
 
 #: Cell text where a table has no number.
 MISSING = "-"
@@ -63,6 +63,15 @@ def write_csv(table: Table, path: str | os.PathLike[str]) -> Path:
     target = Path(path)
     atomic_write(target, lambda stream: stream.write(data))
     return target
+
+
+def write_table(table: Table, out_dir: str | os.PathLike[str], name: str) -> dict[str, Path]:
+    """``name.md`` (:func:`to_markdown` and a blank line, UTF-8) then ``name.csv`` (:func:`write_csv`)
+    in the existing folder ``out_dir``, each atomically; returns file name -> path."""
+    out = Path(out_dir)
+    markdown = (to_markdown(table) + "\n").encode("utf-8")
+    atomic_write(out / f"{name}.md", lambda stream: stream.write(markdown))
+    return {f"{name}.md": out / f"{name}.md", f"{name}.csv": write_csv(table, out / f"{name}.csv")}
 
 
 def _ordered(names: Sequence[str], order: Sequence[str]) -> list[str]:

@@ -49,7 +49,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from affordgrasp.errors import CloudFormatError, InputError
-from affordgrasp.geometry.hand import HandProfile
+from affordgrasp.geometry.hand import HandProfile, load_hand
 from affordgrasp.pipeline import PredictionResult
 from affordgrasp.ros import MarkerOptions, marker_array_dict, pose_stamped_dicts
 
@@ -548,7 +548,7 @@ def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObse
     Raises
     ------
     InputError
-        Bad ``ros_version``, ``storage`` or target path.
+        Bad ``ros_version``, ``storage``, ``hand`` or target path.
     CloudFormatError
         The bag could not be written.
     """
@@ -558,6 +558,7 @@ def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObse
     if storage not in _STORAGES:
         raise InputError(f"expected storage among {', '.join(_STORAGES)}, got {storage!r}")
     _prepare_target(path, ros_version)
+    profile = hand if isinstance(hand, HandProfile) else load_hand(hand)  # read once, not per message
     typestore = get_typestore(Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
     serialize = typestore.serialize_ros1 if ros_version == 1 else typestore.serialize_cdr
     scratch = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
@@ -575,7 +576,7 @@ def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObse
                     writer.write(grasps, observation.log_time_ns,
                                  serialize(_to_message(typestore, _POSE_TYPE, pose), _POSE_TYPE))
                 array = marker_array_dict(result, stamp_ns=observation.stamp_ns, frame_id=observation.frame_id,
-                                          hand=hand, options=marker_options)
+                                          hand=profile, options=marker_options)
                 writer.write(markers, observation.log_time_ns,
                              serialize(_to_message(typestore, _MARKERS_TYPE, array), _MARKERS_TYPE))
                 written += 1
