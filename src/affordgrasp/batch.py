@@ -86,11 +86,7 @@ class PipelineSpec:
 
         kb = builtin_knowledge_base() if self.kb_path is None else load_kb(self.kb_path)
         model = None if self.model_path is None else AttributeModel.load(self.model_path)
-        backbone = EfficientNetLite0(num_threads=1)
-        if model is not None and model.backbone != backbone.name:
-            raise InputError(f"{self.model_path}: expected heads trained on {backbone.name}, "
-                             f"got heads of {model.backbone}")
-        return Pipeline(kb, model=model, backbone=backbone, hand=self.hand,
+        return Pipeline(kb, model=model, backbone=EfficientNetLite0(num_threads=1), hand=self.hand,
                         options=dataclasses.replace(self.options, reasoner=self.reasoner))
 
 

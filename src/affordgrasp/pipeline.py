@@ -33,7 +33,6 @@ from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.perception.backbone import Backbone
 from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
-from affordgrasp.perception.sources import check_room
 
 __all__ = ["ConstrainedGrasps", "FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PredictionResult",
            "RankedRegion", "ScoringOptions", "constrained_grasps", "fit_cloud", "plan_grasps"]
@@ -476,8 +475,8 @@ class Pipeline:
     model : AttributeModel, optional
         Trained attribute heads; without them only label-free sources and named rooms speak.
     backbone : Backbone, optional
-        Image features; an :class:`~affordgrasp.perception.backbone.EfficientNetLite0` is made on
-        the first image when none is given.
+        Image features; by default an :class:`~affordgrasp.perception.backbone.EfficientNetLite0`,
+        which loads torch on the first image.
     hand : HandProfile or str
         The end-effector (a profile or the name of a packaged one).
     options : PipelineOptions
@@ -487,23 +486,18 @@ class Pipeline:
                  hand: HandProfile | str = "icub", options: PipelineOptions = PipelineOptions()) -> None:
         if not hasattr(kb, "tree_"):
             raise InputError("expected a fitted knowledge base, got one that was never fitted")
-        if model is not None and model.schema.to_dict() != kb.schema.to_dict():
-            raise InputError(f"expected heads trained on the knowledge base's schema {kb.schema.name!r}, "
-                             f"got {model.schema.name!r}")
         kb.schema.check_labels("affordance", [options.scoring.contain_affordance])
+        if backbone is None:
+            from affordgrasp.perception.backbone import EfficientNetLite0
+
+            backbone = EfficientNetLite0()  # torch and the weights load on the first image
+        # Checks the heads against the schema and the backbone.
+        self.perceiver = AttributePerceiver(kb.schema, model=model, backbone=backbone, options=options.perception)
         self.kb = kb
         self.model = model
         self.backbone = backbone
         self.hand = hand if isinstance(hand, HandProfile) else load_hand(hand)
         self.options = options
-
-    def _perceiver(self, needs_backbone: bool) -> AttributePerceiver:
-        if needs_backbone and self.backbone is None:
-            from affordgrasp.perception.backbone import EfficientNetLite0
-
-            self.backbone = EfficientNetLite0()
-        return AttributePerceiver(self.kb.schema, model=self.model, backbone=self.backbone,
-                                  options=self.options.perception)
 
     def predict(self, points: ArrayLike, *, colors_rgb: ArrayLike | None = None, image: NDArray[np.uint8] | None = None,
                 scene: NDArray[np.uint8] | None = None, room: str | None = None, viewpoint: ArrayLike | None = None,
@@ -518,17 +512,13 @@ class Pipeline:
         """
         rng = np.random.default_rng(0) if rng is None else rng
         start = time.perf_counter()
-        if scene is not None and room is not None:
-            raise InputError("expected a scene image or a room name, got both")
-        check_room(self.kb.schema, room)  # unknown rooms fail before any work
-        label_free = self.options.perception.use_label_free
-        perceiver = self._perceiver(image is not None or (scene is not None and label_free))
+        self.perceiver.check_inputs(image=image, scene=scene, room=room)  # fail before any work
         fitted = fit_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,
                            support_plane=support_plane, preprocess_options=self.options.preprocess,
                            fit_options=self.options.fit, rng=rng)
         timings = dict(fitted.timings_s)
         clock = time.perf_counter()
-        observation = perceiver.perceive(image=image, superquadric=fitted.superquadric,
+        observation = self.perceiver.perceive(image=image, superquadric=fitted.superquadric,
                                          residual_m=fitted.superquadric.residual_m, scene=scene, room=room, name=name)
         timings["perception"] = time.perf_counter() - clock
         clock = time.perf_counter()

@@ -18,7 +18,8 @@ from affordgrasp.geometry.triangulation import grasp_candidates
 from affordgrasp.io.preprocess import SupportPlane
 from affordgrasp.knowledge.kb import KnowledgeBase, builtin_knowledge_base
 from affordgrasp.knowledge.schema import default_schema
-from affordgrasp.pipeline import Pipeline, PredictionResult, constrained_grasps, fit_cloud
+from affordgrasp.perception.perceiver import PerceptionOptions
+from affordgrasp.pipeline import Pipeline, PipelineOptions, PredictionResult, constrained_grasps, fit_cloud
 
 SCHEMA_JSON = json.loads(resources.files("affordgrasp").joinpath("data", "prediction.schema.json").read_text())
 # A cup-sized cylinder standing on a table 0.6 m in front of an OpenCV camera looking down 45 degrees.
@@ -124,6 +125,17 @@ def test_pipeline_rejects_bad_input():
         pipeline.predict(np.full((100, 3), np.nan))
     with pytest.raises(InputError, match="room"):
         pipeline.predict(np.random.default_rng(0).normal(size=(500, 3)) * 0.03 + [0, 0, 0.6], room="garage")
+
+
+def test_inputs_the_perceiver_cannot_use_fail_before_the_fit(monkeypatch, cup):
+    points, _ = cup
+    monkeypatch.setattr("affordgrasp.pipeline.fit_cloud", lambda *a, **k: pytest.fail("the fit ran"))
+    scene = np.zeros((64, 64, 3), dtype=np.uint8)
+    options = PipelineOptions(perception=PerceptionOptions(use_label_free=False))
+    with pytest.raises(InputError, match="use_label_free=True to read a scene image"):
+        Pipeline(builtin_knowledge_base(), options=options).predict(points, scene=scene)
+    with pytest.raises(InputError, match="scene image or a room name, got both"):
+        Pipeline(builtin_knowledge_base()).predict(points, scene=scene, room="kitchen")
 
 
 def test_complete_cloud_gets_a_stable_pose():

@@ -45,18 +45,11 @@ def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerN
 
     kb = builtin_knowledge_base() if kb_path is None else load_kb(kb_path)
     model = None if model_path is None else AttributeModel.load(model_path)
-    backbone = None
-    if model is not None:
-        from affordgrasp.perception.backbone import EfficientNetLite0
-
-        backbone = EfficientNetLite0()
-        if model.backbone != backbone.name:
-            raise InputError(f"expected heads trained on {backbone.name}, got heads of {model.backbone}")
     defaults = PipelineOptions()
     options = dataclasses.replace(defaults, reasoner=reasoner.value,
                                   preprocess=dataclasses.replace(defaults.preprocess, units=units.value,
                                                                  remove_plane=find_plane))
-    return Pipeline(kb, model=model, backbone=backbone, hand=hand, options=options)
+    return Pipeline(kb, model=model, hand=hand, options=options)
 
 
 def _image(path: Path | None) -> np.ndarray | None:

@@ -37,6 +37,7 @@ from affordgrasp.perception.sources import (
     ShapeRules,
     SourceOptions,
     category_from_imagenet,
+    check_room,
     environment_from_imagenet,
     environment_from_room,
     shape_from_superquadric,
@@ -106,22 +107,32 @@ class AttributePerceiver:
                  name: str = "") -> Observation:
         """Posteriors from whatever is given: ``image`` (h, w, 3) uint8 RGB crop of the object,
         its fitted ``superquadric`` (and fit ``residual_m``), a ``scene`` image, a ``room`` name."""
-        if (image is not None or scene is not None) and self.backbone is None:
-            raise InputError("expected a backbone to look at images, got none")
-        if scene is not None and room is not None:
-            raise InputError("expected a scene image or a room name, got both")
+        self.check_inputs(image=image, scene=scene, room=room)
         features = crop_probs = scene_probs = None
         if image is not None:
             output = self.backbone([image])
             features = output.features[0]
             crop_probs = None if output.imagenet_probs is None else output.imagenet_probs[0]
-        if scene is not None and self.options.use_label_free:
+        if scene is not None:
             (scene,) = check_images([scene])
             output = self.backbone(scene_tiles(scene, self.options.scene_grid))
             scene_probs = None if output.imagenet_probs is None else output.imagenet_probs.mean(axis=0)
         found = self.sources(features=features, imagenet_probs=crop_probs, superquadric=superquadric,
                              residual_m=residual_m, scene_probs=scene_probs, room=room)
         return Observation({k: fuse(v, options=self.options.fusion) for k, v in found.items() if v}, name)
+
+    def check_inputs(self, *, image: NDArray[np.uint8] | None = None, scene: NDArray[np.uint8] | None = None,
+                     room: str | None = None) -> None:
+        """Raise :class:`InputError` (or :class:`UnknownLabelError` for a room) if :meth:`perceive`
+        cannot use these inputs; cheap, so a caller can check before costly work."""
+        if scene is not None and room is not None:
+            raise InputError("expected a scene image or a room name, got both")
+        if scene is not None and not self.options.use_label_free:
+            raise InputError("expected use_label_free=True to read a scene image (only the label-free sources "
+                             "look at scenes), got use_label_free=False")
+        if (image is not None or scene is not None) and self.backbone is None:
+            raise InputError("expected a backbone to look at images, got none")
+        check_room(self.schema, room)
 
     def sources(self, *, features: NDArray[np.floating] | None = None,
                 imagenet_probs: NDArray[np.floating] | None = None, superquadric: Superquadric | None = None,
