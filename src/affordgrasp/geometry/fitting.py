@@ -62,7 +62,9 @@ class _DampingSchedule:
         Starting damping; the floor it may fall to; above ``giving_up`` a state has stalled
         (no step lowers its cost) and stops.
     shrink, grow
-        Divisor after an accepted step, factor after a rejected one.
+        Nielsen's update: after an accepted step with gain ratio ``rho`` (actual over predicted
+        cost reduction) the damping is multiplied by ``max(1 / shrink, 1 - (2 rho - 1)^3)``;
+        after a rejected one by ``grow``, doubled at each further rejection in a row.
     diagonal_floor
         Lower bound of the diagonal entries, so a parameter the cost ignores still gets damped.
     max_scale_extents
@@ -73,7 +75,7 @@ class _DampingSchedule:
     smallest: float = 1e-9
     giving_up: float = 1e8
     shrink: float = 3.0
-    grow: float = 4.0
+    grow: float = 2.0
     diagonal_floor: float = 1e-12
     max_scale_extents: float = 2.0
 
@@ -308,16 +310,15 @@ class SuperquadricFitter:
         ones = np.ones(screen.shape[0])
         # Successive halving: every start gets half the iterations, the better half the rest.
         half = opts.screen_iterations // 2
-        starts, cost, _, _, _, iters = _em_fit(
-            starts, screen, constraints, 1, half, False, extent, opts, initial_weights=ones, plane=plane
+        first = _em_fit(starts, screen, constraints, 1, half, False, extent, opts, initial_weights=ones, plane=plane,
+                        scored=False)
+        better_half = np.argsort(first.cost)[: max(opts.refine_starts, (starts.size + 1) // 2)]
+        screened = _em_fit(
+            first.states.take(better_half), screen, constraints, 1, opts.screen_iterations - half, False, extent,
+            opts, initial_weights=ones, plane=plane, damping=first.damping[better_half],
         )
-        total_iters = iters
-        starts = starts.take(np.argsort(cost)[: max(opts.refine_starts, (starts.size + 1) // 2)])
-        starts, _, _, sigma, score, iters = _em_fit(
-            starts, screen, constraints, 1, opts.screen_iterations - half, False, extent, opts,
-            initial_weights=ones, plane=plane,
-        )
-        total_iters += iters
+        starts, sigma, score = screened.states, screened.sigma, screened.score
+        total_iters = first.iterations + screened.iterations
 
         # Refine the most promising starts together on all points; keep the best. Free space
         # now comes from the points the best screened start explains.
@@ -330,12 +331,13 @@ class SuperquadricFitter:
         constraints = _free_space_points(data[sure], viewpoint, plane, extent, opts, front_of=front)
         constraints = constraints[_subset(constraints.shape[0], 2 * opts.free_space_budget, rng)]
         euclidean = opts.refine_distance == "euclidean" or (opts.refine_distance == "auto" and viewpoint is None)
-        states, cost, _, sigma, score, iters = _em_fit(
+        refined = _em_fit(
             starts.take(top), data, constraints, opts.em_rounds, opts.max_iterations,
             euclidean, extent, opts, initial_weights=dense.astype(np.float64), plane=plane,
             seen_from=None if viewpoint is None or opts.visibility_weight == 0 else (data[sure], viewpoint),
         )
-        total_iters += iters
+        states, cost, sigma, score = refined.states, refined.cost, refined.sigma, refined.score
+        total_iters += refined.iterations
         finite = np.isfinite(score) & np.all(np.isfinite(states.scale), axis=1) & np.all(np.isfinite(states.t), axis=1)
         if not finite.any():
             raise FitError("the fit diverged: no start reached a finite model")
@@ -602,7 +604,7 @@ def _distance_rows(
     first = slice(0, n_first)
     g = np.exp(e1 * terms.log_f)  # G = F^e1
     inv_sqrt_g = 1.0 / np.sqrt(g)
-    norm = np.linalg.norm(p, axis=-1)
+    norm = np.sqrt(np.einsum("...j,...j->...", p, p))  # |p|; np.linalg.norm costs more on small arrays
     r = norm * (1.0 - inv_sqrt_g)
     if kind == "algebraic":
         volume = np.sqrt(np.prod(states.scale, axis=1))[:, None]
@@ -753,11 +755,13 @@ def _support_gap(
 
 
 def _levenberg_marquardt(
-    states: _States, problem: _Problem, max_iterations: int, rtol: float, extent: float
-) -> tuple[_States, NDArray[np.float64], int]:
+    states: _States, problem: _Problem, max_iterations: int, rtol: float, extent: float,
+    damping: NDArray[np.float64] | None = None,
+) -> tuple[_States, NDArray[np.float64], int, NDArray[np.float64]]:
     """Batched, box-projected LM with Marquardt's diagonal scaling.
 
-    Returns the states, their costs and the iterations run, summed over the states.
+    Returns the states, their costs, the iterations run (summed over the states) and the final
+    damping, from which a follow-up run on a similar problem can start (``damping``).
 
     Each state stops on its own (relative cost change or step below ``rtol``); the ones still
     running are the only ones evaluated.
@@ -767,7 +771,8 @@ def _levenberg_marquardt(
     r, jac = _residuals(states, problem, jacobian=True)
     cost = np.einsum("sn,sn->s", r, r)
     jtj, jtr = _normal_equations(jac, r)
-    damping = np.full(states.size, _DAMPING.initial)
+    damping = np.full(states.size, _DAMPING.initial) if damping is None else damping.copy()
+    grow = np.full(states.size, _DAMPING.grow)
     active = np.arange(states.size)
     eye = np.eye(_N_PARAMS)
     # Parameter magnitudes that make a step "small": metres for lengths, 1 for exponents and radians.
@@ -775,25 +780,32 @@ def _levenberg_marquardt(
     state_iterations = 0
     for _ in range(max_iterations):
         state_iterations += active.size
-        diag = np.einsum("sii->si", jtj[active])
-        lhs = jtj[active] + (damping[active, None] * np.maximum(diag, _DAMPING.diagonal_floor))[:, :, None] * eye
-        step = -np.linalg.solve(lhs, jtr[active][..., None])[..., 0]
+        jtj_a, jtr_a = jtj[active], jtr[active]
+        diag = np.einsum("sii->si", jtj_a)
+        lhs = jtj_a + (damping[active, None] * np.maximum(diag, _DAMPING.diagonal_floor))[:, :, None] * eye
+        step = -np.linalg.solve(lhs, jtr_a[..., None])[..., 0]
+        # The cost reduction the linearised model predicts: -(2 h.J^T r + h.J^T J h).
+        predicted = -(2.0 * np.einsum("si,si->s", step, jtr_a) + np.einsum("si,sij,sj->s", step, jtj_a, step))
         trial = states.take(active).stepped(step, max_scale)
         r_new, jac_new = _residuals(trial, problem.take(active), jacobian=True)
         cost_new = np.einsum("sn,sn->s", r_new, r_new)
         better = cost_new < cost[active]
         small_step = np.max(np.abs(step) / typical, axis=1) < rtol
         converged = better & ((cost[active] - cost_new <= rtol * cost[active]) | small_step)
-        accepted = active[better]
+        gain = (cost[active] - cost_new) / np.maximum(predicted, 1e-300)
+        accepted, rejected = active[better], active[~better]
         states.put(accepted, trial.take(np.flatnonzero(better)))
         cost[accepted] = cost_new[better]
         jtj[accepted], jtr[accepted] = _normal_equations(jac_new[better], r_new[better])
-        damping[accepted] = np.maximum(damping[accepted] / _DAMPING.shrink, _DAMPING.smallest)
-        damping[active[~better]] *= _DAMPING.grow
+        factor = np.maximum(1.0 / _DAMPING.shrink, 1.0 - (2.0 * np.minimum(gain[better], 1.0) - 1.0) ** 3)
+        damping[accepted] = np.maximum(damping[accepted] * factor, _DAMPING.smallest)
+        grow[accepted] = _DAMPING.grow
+        damping[rejected] *= grow[rejected]
+        grow[rejected] *= 2.0
         active = active[~(converged | (damping[active] > _DAMPING.giving_up))]
         if active.size == 0:
             break
-    return states, cost, state_iterations
+    return states, cost, state_iterations, damping
 
 
 def _normal_equations(
@@ -826,26 +838,24 @@ def _initial_states(
     axes = vt.T  # columns: principal directions, largest spread first
     if np.linalg.det(axes) < 0:
         axes[:, 2] *= -1
-    rotations, scales = [], []
+    twists = Rotation.from_euler("z", np.reshape(opts.twists_deg, (-1, 1)), degrees=True).as_matrix()
+    rotations = []
     for z_col in range(3):
         x_col, y_col = [c for c in range(3) if c != z_col]
         base = axes[:, [x_col, y_col, z_col]]
         if np.linalg.det(base) < 0:
             base[:, 0] *= -1
-        for twist_deg in opts.twists_deg:
-            rot = base @ Rotation.from_euler("z", twist_deg, degrees=True).as_matrix()
-            proj = np.abs(centred @ rot)
-            half = np.maximum(np.percentile(proj, 98, axis=0), 1e-3 * extent)
-            rotations.append(rot)
-            scales.append(half)
-    n = len(rotations)
+        rotations.extend(base @ twists)
+    rot = np.array(rotations)
+    scales = np.maximum(np.percentile(np.abs(centred @ rot), 98, axis=1), 1e-3 * extent)
+    n = rot.shape[0]
     exponent_starts = np.array(opts.exponent_starts, dtype=np.float64)
     reps = exponent_starts.shape[0]
     return _States(
-        scale=np.repeat(np.array(scales), reps, axis=0),
+        scale=np.repeat(scales, reps, axis=0),
         exps=np.tile(exponent_starts, (n, 1)),
         t=np.tile(centre, (n * reps, 1)),
-        rot=np.repeat(np.array(rotations), reps, axis=0),
+        rot=np.repeat(rot, reps, axis=0),
     )
 
 
@@ -958,6 +968,22 @@ def _distances(states: _States, points: NDArray[np.float64], kind: str = "radial
     return _distance_rows(states, p, terms, kind, points.shape[0], jacobian=False)[0]
 
 
+@dataclass(frozen=True)
+class _EMResult:
+    """What :func:`_em_fit` found, per state: LM cost, inlier weights (S, n), noise sigma
+    (metres or eq. 3.3 units), score, the LM iterations summed over the states and the final
+    LM damping. The score is the mixture log-likelihood of the distances minus the
+    free-space violations in the same units, so starts with different weights compare fairly."""
+
+    states: _States
+    cost: NDArray[np.float64]
+    weights: NDArray[np.float64] | None
+    sigma: NDArray[np.float64] | None
+    score: NDArray[np.float64] | None
+    iterations: int
+    damping: NDArray[np.float64]
+
+
 def _em_fit(
     states: _States,
     points: NDArray[np.float64],
@@ -971,13 +997,12 @@ def _em_fit(
     initial_weights: NDArray[np.float64] | None = None,
     plane: tuple[NDArray[np.float64], float] | None = None,
     seen_from: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-) -> tuple[_States, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int]:
-    """Inlier/outlier EM around the batched LM.
-
-    Returns states, LM costs, weights (S, n), sigma (S,), score (S,) and LM iterations. The
-    score is the mixture log-likelihood of the distances minus the free-space
-    violations in the same units, so starts with different weights compare fairly.
-    """
+    damping: NDArray[np.float64] | None = None,
+    scored: bool = True,
+) -> _EMResult:
+    """Inlier/outlier EM around the batched LM, which starts from ``damping`` if given; each
+    round's LM starts from the damping the previous one ended with. Without ``scored`` the
+    final noise model and score are skipped (left None)."""
     sigma_floor = opts.sigma_floor * extent
     outlier_density = 1.0 / (2.0 * extent)  # distances of outliers spread over the extent
     if seen_from is not None:
@@ -985,15 +1010,15 @@ def _em_fit(
         tree = cKDTree(observed)
         spacing = float(np.median(tree.query(observed, k=2)[0][:, 1]))
     kind = "euclidean" if euclidean else "radial"
-    distance = _distances(states, points, kind)
-    sigma = np.maximum(1.4826 * np.median(np.abs(distance), axis=1), sigma_floor)
+    distance = sigma = None  # measured when first needed
     outlier_share = np.full(states.size, opts.outlier_prior)
     iters_total = 0
     cost = np.zeros(states.size)
     for round_i in range(rounds):
         if round_i == 0 and initial_weights is not None:
-            weights = np.broadcast_to(initial_weights, distance.shape)
+            weights = np.broadcast_to(initial_weights, (states.size, points.shape[0]))
         else:
+            distance = _distances(states, points, kind) if distance is None else distance
             weights, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
         # Only free-space points near a model can be violated within one round.
         near = _free_space_near(states, free_space, opts.free_space_margin)
@@ -1001,6 +1026,8 @@ def _em_fit(
         seen = None
         # The visibility check joins in the last round, once the model is close.
         if seen_from is not None and round_i == rounds - 1:
+            if sigma is None:
+                sigma = _robust_sigma(_distances(states, points, kind), sigma_floor)
             seen = _Seen.build(
                 states, tree, observed, viewpoint,
                 opts.visibility_weight * to_data_units * np.sqrt(points.shape[0] / _ETA.size),
@@ -1010,9 +1037,13 @@ def _em_fit(
             points, weights, free_space[near], opts.free_space_weight * to_data_units, euclidean,
             plane, opts.support_weight * np.sqrt(points.shape[0]) * to_data_units, seen,
         )
-        states, cost, iters = _levenberg_marquardt(states, problem, iterations, opts.relative_tolerance, extent)
+        states, cost, iters, damping = _levenberg_marquardt(
+            states, problem, iterations, opts.relative_tolerance, extent, damping
+        )
         iters_total += iters
         distance = _distances(states, points, kind)
+    if not scored:
+        return _EMResult(states, cost, None, None, None, iters_total, damping)
     weights, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
     log_inlier = np.log1p(-outlier_share[:, None]) - 0.5 * (distance / sigma[:, None]) ** 2 - np.log(
         np.sqrt(2 * np.pi) * sigma[:, None]
@@ -1023,12 +1054,12 @@ def _em_fit(
     if free_space.shape[0]:
         inside = np.minimum(_distances(states, free_space), 0.0)
         score -= 0.5 * opts.free_space_weight * np.sum((inside / sigma[:, None]) ** 2, axis=1)
-    return states, cost, weights, sigma, score, iters_total
+    return _EMResult(states, cost, weights, sigma, score, iters_total, damping)
 
 
 def _noise_model(
     distance: NDArray[np.float64],
-    sigma: NDArray[np.float64],
+    sigma: NDArray[np.float64] | None,
     outlier_share: NDArray[np.float64],
     outlier_density: float,
     sigma_floor: float,
@@ -1037,8 +1068,10 @@ def _noise_model(
     """EM on the noise model alone, shapes held fixed: inlier weights, sigma, outlier share.
 
     Cheap (no model evaluation), so it runs to convergence before each LM round; one step per
-    round would leave sigma shrinking slowly from its rough start.
+    round would leave sigma shrinking slowly from its rough start, which is the robust
+    sigma of the distances when ``sigma`` is None.
     """
+    sigma = _robust_sigma(distance, sigma_floor) if sigma is None else sigma
     weights = np.ones_like(distance)
     for _ in range(opts.noise_iterations):
         weights = _inlier_probability(distance, sigma, outlier_share, outlier_density)
@@ -1053,6 +1086,11 @@ def _noise_model(
         if converged:
             break
     return _inlier_probability(distance, sigma, outlier_share, outlier_density), sigma, outlier_share
+
+
+def _robust_sigma(distance: NDArray[np.float64], sigma_floor: float) -> NDArray[np.float64]:
+    """(S,) sigma of (S, n) distances from their median absolute value (Gaussian-consistent)."""
+    return np.maximum(1.4826 * np.median(np.abs(distance), axis=1), sigma_floor)
 
 
 def _metres_to_residual_units(states: _States, euclidean: bool) -> NDArray[np.float64]:
