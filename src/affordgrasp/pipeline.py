@@ -208,7 +208,7 @@ def plan_grasps(
     start = time.perf_counter()
     plane = fitted.support_plane
     poses = hand_poses(
-        np.array([r.centroid_m for r in regions]).reshape(-1, 3),
+        np.array([r.anchor_m for r in regions]).reshape(-1, 3),
         fitted.superquadric,
         profile,
         frame_id=frame_id,
@@ -306,16 +306,11 @@ class ConstrainedGrasps:
     reason: str
 
 
-def _region_poses(regions: Sequence[GraspRegion], candidates: GraspCandidates, superquadric: SuperquadricFit,
-                  hand: HandProfile, plane: SupportPlane | None, frame_id: str,
-                  pose_options: PoseOptions) -> tuple[GraspPose, ...]:
+def _region_poses(regions: Sequence[GraspRegion], superquadric: SuperquadricFit, hand: HandProfile,
+                  plane: SupportPlane | None, frame_id: str, pose_options: PoseOptions) -> tuple[GraspPose, ...]:
     if not regions:
         return ()
-    # The hand goes to the region's candidate nearest its centroid: the centroid of a curved
-    # patch lies inside the object, and that of a patch round the whole object near its centre.
-    anchors = np.array([candidates.points_m[r.point_indices][
-        np.argmin(np.linalg.norm(candidates.points_m[r.point_indices] - r.centroid_m, axis=1))] for r in regions])
-    return tuple(hand_poses(anchors, superquadric, hand, frame_id=frame_id,
+    return tuple(hand_poses(np.array([r.anchor_m for r in regions]), superquadric, hand, frame_id=frame_id,
                             support_normal=None if plane is None else plane.normal, options=pose_options))
 
 
@@ -358,7 +353,7 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
     dense = find_regions(candidates, options=region_options)
     if not dense:  # no dense spot anywhere: every candidate may hold the hand, one side at a time
         dense = find_regions(candidates, options=relaxed, groups=sectors)
-    dense_poses = _region_poses(dense, candidates, superquadric, hand, support_plane, frame_id, pose_options)
+    dense_poses = _region_poses(dense, superquadric, hand, support_plane, frame_id, pose_options)
     # The thesis's regions: ranked by density alone, the other factors reported but not applied.
     before = _ranked(dense, dense_poses, slab_of, every, support_plane,
                      replace(scoring, infeasible_factor=1.0))
@@ -375,7 +370,7 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
         regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
         reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
                   "so every candidate there was allowed")
-    poses = _region_poses(regions, candidates, superquadric, hand, support_plane, frame_id, pose_options)
+    poses = _region_poses(regions, superquadric, hand, support_plane, frame_id, pose_options)
     after = _ranked(regions, poses, slab_of, band, support_plane, scoring)
     return ConstrainedGrasps(before, after, vertical, slab_of, band, True, reason)
 

@@ -87,6 +87,8 @@ def test_regions_partition_the_dense_candidates_and_scores_follow_the_formula() 
         assert np.all(np.diff(region.point_indices) > 0)
         members = candidates.points_m[region.point_indices]
         np.testing.assert_allclose(region.centroid_m, members.mean(axis=0))
+        nearest = members[np.argmin(np.linalg.norm(members - region.centroid_m, axis=1))]
+        np.testing.assert_array_equal(region.anchor_m, nearest)
         mean_density = density[region.point_indices].mean()
         assert region.mean_density == pytest.approx(mean_density)
         expected = region.n_points / len(dense) * mean_density / density.max()

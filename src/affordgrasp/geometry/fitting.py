@@ -335,6 +335,8 @@ class SuperquadricFitter:
             starts.take(top), data, constraints, opts.em_rounds, opts.max_iterations,
             euclidean, extent, opts, initial_weights=dense.astype(np.float64), plane=plane,
             seen_from=None if viewpoint is None or opts.visibility_weight == 0 else (data[sure], viewpoint),
+            # The screen's damping suits the refinement if both measure eq. 3.3.
+            damping=None if euclidean else screened.damping[top],
         )
         states, cost, sigma, score = refined.states, refined.cost, refined.sigma, refined.score
         total_iters += refined.iterations

@@ -69,7 +69,10 @@ class GraspRegion:
     ----------
     centroid_m
         (3,) float, metres, cloud frame: mean of the region's candidates (it may lie
-        inside the object for a curved patch; project it onto the surface to place a hand).
+        inside the object for a curved patch, and near the centre for a patch round it).
+    anchor_m
+        (3,) float, metres, cloud frame: the region's candidate nearest its centroid, on the
+        surface; where a hand is placed.
     point_indices
         (n_points,) int: indices into ``GraspCandidates.points_m``, ascending.
     n_points
@@ -81,6 +84,7 @@ class GraspRegion:
     """
 
     centroid_m: NDArray[np.float64]
+    anchor_m: NDArray[np.float64]
     point_indices: NDArray[np.int64]
     n_points: int
     mean_density: float
@@ -88,6 +92,7 @@ class GraspRegion:
 
     def __post_init__(self) -> None:
         self.centroid_m.setflags(write=False)
+        self.anchor_m.setflags(write=False)
         self.point_indices.setflags(write=False)
 
 
@@ -149,10 +154,15 @@ def find_regions(
     order = np.argsort(labels, kind="stable")
     members = np.split(dense[order], np.cumsum(counts)[:-1])
     first_index = np.array([m[0] for m in members])
+    # Each region's member nearest its centroid: sort the members by region, then distance.
+    offset = points[dense] - centroids[labels]
+    nearest_first = np.lexsort((np.einsum("ij,ij->i", offset, offset), labels))
+    anchors = points[dense[nearest_first[np.concatenate([[0], np.cumsum(counts)[:-1]])]]]
     ranking = np.lexsort((first_index, -counts, -scores))
     return tuple(
         GraspRegion(
             centroid_m=centroids[r],
+            anchor_m=anchors[r],
             point_indices=members[r],
             n_points=int(counts[r]),
             mean_density=float(mean_density[r]),

@@ -230,7 +230,8 @@ class Superquadric:
             normal, axis=1
         )
         d_rho, d_height = np.diff(grid.rho), np.diff(grid.height)
-        steps = np.hypot(support[:, None] * d_rho[None, :], a3 * d_height[None, :])
+        # sqrt of squares, not np.hypot: several times faster on this (points x rings) table.
+        steps = np.sqrt(np.square(support[:, None] * d_rho[None, :]) + np.square(a3 * d_height[None, :]))
         arc = np.concatenate([np.zeros((steps.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
         rows = np.arange(grid.ring_of.size)
         level = np.floor(arc[rows, grid.ring_of] / spacing_m + 0.5)
