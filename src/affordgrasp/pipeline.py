@@ -16,7 +16,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,8 +31,10 @@ from affordgrasp.io.preprocess import Preprocessed, PreprocessOptions, SupportPl
 from affordgrasp.knowledge.evidence import Observation
 from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.perception.backbone import Backbone
-from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
+
+if TYPE_CHECKING:  # the heads import scikit-learn, which costs a second at start-up
+    from affordgrasp.perception.heads import AttributeModel
 
 __all__ = ["ConstrainedGrasps", "FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PredictionResult",
            "RankedRegion", "ScoringOptions", "constrained_grasps", "fit_cloud", "plan_grasps"]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -128,3 +130,16 @@ def test_errors_are_one_line_with_exit_codes(clouds, args, code, needle):
     assert result.stderr.startswith("error: ") and result.stderr.count("\n") == 1
     assert needle in result.stderr
     assert "Traceback" not in result.output
+
+
+def test_the_cli_and_the_geometry_commands_start_without_torch_or_scikit_learn(clouds):
+    # Each costs about a second to import; only commands that use them should pay it.
+    code = ("import sys\n"
+            "from typer.testing import CliRunner\n"
+            "from affordgrasp.cli import app\n"
+            f"result = CliRunner().invoke(app, ['fit', {str(clouds['full'])!r}, '--json'])\n"
+            "assert result.exit_code == 0, result.output\n"
+            "late = sorted({'sklearn', 'torch'} & set(sys.modules))\n"
+            "assert not late, f'imported at start-up: {late}'\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr

@@ -1,11 +1,21 @@
 """Attribute perception (thesis chapter 4): backbone features, trained heads, label-free sources.
 
-torch is imported only when a backbone first looks at an image.
+torch is imported only when a backbone first looks at an image, and scikit-learn (which the
+heads build on) only when they are first used: importing this package costs neither.
 """
 
-from affordgrasp.perception.backbone import Backbone, BackboneOutput, CachedBackbone, EfficientNetLite0, FeatureCache
-from affordgrasp.perception.heads import AttributeHead, AttributeModel
-from affordgrasp.perception.perceiver import AttributePerceiver
+from importlib import import_module
+from typing import Any
 
-__all__ = ["AttributeHead", "AttributeModel", "AttributePerceiver", "Backbone", "BackboneOutput", "CachedBackbone",
-           "EfficientNetLite0", "FeatureCache"]
+_EXPORTS = {
+    "AttributeHead": "heads", "AttributeModel": "heads", "AttributePerceiver": "perceiver", "Backbone": "backbone",
+    "BackboneOutput": "backbone", "CachedBackbone": "backbone", "EfficientNetLite0": "backbone",
+    "FeatureCache": "backbone",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"{__name__}.{_EXPORTS[name]}"), name)

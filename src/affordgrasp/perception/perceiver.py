@@ -20,6 +20,7 @@ evidence rather than guessing.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,7 +32,6 @@ from affordgrasp.knowledge.evidence import AttributePosterior, Observation
 from affordgrasp.knowledge.schema import Schema
 from affordgrasp.perception.backbone import Backbone, check_images
 from affordgrasp.perception.fusion import FusionOptions, fuse
-from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.imagenet import imagenet_table
 from affordgrasp.perception.sources import (
     ShapeRules,
@@ -42,6 +42,9 @@ from affordgrasp.perception.sources import (
     environment_from_room,
     shape_from_superquadric,
 )
+
+if TYPE_CHECKING:  # the heads import scikit-learn, which costs a second at start-up
+    from affordgrasp.perception.heads import AttributeModel
 
 __all__ = ["AttributePerceiver", "PerceptionOptions", "scene_tiles"]
 
