@@ -174,8 +174,7 @@ def run_demo(dataset: BuiltinDataset, out_dir: Path, *, models_dir: Path, cache_
         room = view.annotation.environments[0]
         with_room = predict_builtin_view(pipeline, view, room=room, name=view.object_name,
                                          rng=np.random.default_rng(seed))
-        without = predict_builtin_view(pipeline, view, room=None, name=view.object_name,
-                                       rng=np.random.default_rng(seed))
+        without = pipeline.reconsider(with_room, image=view.load_rgb())
         top = with_room.grasps.after[0] if with_room.grasps.after else None
         # Judged against the annotation: a container the reasoner missed is held wherever.
         meant = "to_contain" in view.annotation.affordances

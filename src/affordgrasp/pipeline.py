@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from affordgrasp.geometry.fitting import FitOptions, SuperquadricFit, fit_superquadric
 from affordgrasp.geometry.hand import GraspPose, HandProfile, PoseOptions, hand_poses, load_hand
 from affordgrasp.geometry.regions import GraspRegion, RegionOptions, find_regions
-from affordgrasp.geometry.slabs import SlabOptions, central_slabs, heights_above, sector_indices, slab_indices, vertical_axis
+from affordgrasp.geometry.slabs import SlabOptions, central_slabs, sector_indices, slab_indices, vertical_axis
 from affordgrasp.geometry.triangulation import CandidateOptions, GraspCandidates, grasp_candidates
 from affordgrasp.errors import InputError
 from affordgrasp.io.preprocess import Preprocessed, PreprocessOptions, SupportPlane, check_cloud, preprocess
@@ -321,7 +321,7 @@ def _ranked(regions: Sequence[GraspRegion], poses: Sequence[GraspPose], slab_of:
     if not regions:
         return ()
     centroids = np.array([r.centroid_m for r in regions])
-    heights = None if plane is None else heights_above(centroids, plane.normal, plane.offset_m)
+    heights = None if plane is None else plane.signed_distance(centroids)
     allowed = np.isin(slab_of, band)
     out = []
     for k, (region, pose) in enumerate(zip(regions, poses, strict=True)):
@@ -515,15 +515,39 @@ class Pipeline:
                            fit_options=self.options.fit, rng=rng)
         timings = dict(fitted.timings_s)
         clock = time.perf_counter()
+        candidates = grasp_candidates(fitted.superquadric, fitted.points_m, options=self.options.candidates)
+        timings["candidates"] = time.perf_counter() - clock
+        return self._conclude(fitted, candidates, timings, start, image=image, scene=scene, room=room, up=up,
+                              frame_id=frame_id, name=name)
+
+    def reconsider(self, result: PredictionResult, *, image: NDArray[np.uint8] | None = None,
+                   scene: NDArray[np.uint8] | None = None, room: str | None = None,
+                   name: str | None = None) -> PredictionResult:
+        """Perception, reasoning and the affordance-constrained grasps again on ``result``'s fit
+        and candidates, with other context (``image``, ``scene`` and ``room`` as for
+        :meth:`predict`): what the pipeline concludes about the same observation elsewhere,
+        without fitting again. The pre-processing, fit and candidate timings are ``result``'s.
+        """
+        self.perceiver.check_inputs(image=image, scene=scene, room=room)
+        timings = {stage: result.timings_s[stage] for stage in ("preprocess", "fit", "candidates")}
+        start = time.perf_counter() - sum(timings.values())
+        # The vertical found before (from the support plane, or else the fit) stays the vertical.
+        return self._conclude(result.fitted, result.candidates, timings, start, image=image, scene=scene, room=room,
+                              up=result.grasps.vertical, frame_id=result.frame_id,
+                              name=result.name if name is None else name)
+
+    def _conclude(self, fitted: FittedCloud, candidates: GraspCandidates, timings: dict[str, float], start: float, *,
+                  image: NDArray[np.uint8] | None, scene: NDArray[np.uint8] | None, room: str | None,
+                  up: ArrayLike | None, frame_id: str, name: str) -> PredictionResult:
+        """Perception, reasoning and constrained grasps on a fit; ``start`` is the run's clock start."""
+        clock = time.perf_counter()
         observation = self.perceiver.perceive(image=image, superquadric=fitted.superquadric,
-                                         residual_m=fitted.superquadric.residual_m, scene=scene, room=room, name=name)
+                                              residual_m=fitted.superquadric.residual_m, scene=scene, room=room,
+                                              name=name)
         timings["perception"] = time.perf_counter() - clock
         clock = time.perf_counter()
         prediction = self.kb.predict(observation, reasoner=self.options.reasoner)
         timings["reasoning"] = time.perf_counter() - clock
-        clock = time.perf_counter()
-        candidates = grasp_candidates(fitted.superquadric, fitted.points_m, options=self.options.candidates)
-        timings["candidates"] = time.perf_counter() - clock
         clock = time.perf_counter()
         scoring = self.options.scoring
         contain = scoring.contain_affordance in prediction.holds

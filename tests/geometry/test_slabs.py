@@ -12,7 +12,6 @@ from affordgrasp.errors import InputError
 from affordgrasp.geometry.slabs import (
     SlabOptions,
     central_slabs,
-    heights_above,
     sector_indices,
     slab_indices,
     vertical_axis,
@@ -52,8 +51,7 @@ def test_vertical_axis_prefers_the_support_then_the_closest_model_axis():
         vertical_axis(sq, up=[0, 0, 0])
 
 
-def test_heights_and_sectors():
-    np.testing.assert_allclose(heights_above([[0, 0, 0.3], [1, 2, -0.1]], [0, 0, 2.0], -0.2), [0.2, -0.2])
+def test_sectors():
     angles = np.linspace(0, 2 * np.pi, 12, endpoint=False) + 0.01
     ring = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(12)])
     sectors = sector_indices(ring, [0, 0, 0], [0, 0, 1], sector_rad=np.pi / 2)

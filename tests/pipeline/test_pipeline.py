@@ -127,6 +127,21 @@ def test_pipeline_rejects_bad_input():
         pipeline.predict(np.random.default_rng(0).normal(size=(500, 3)) * 0.03 + [0, 0, 0.6], room="garage")
 
 
+def test_reconsidering_a_result_in_another_room_equals_predicting_there(cup):
+    points, plane = cup
+    pipeline = Pipeline(builtin_knowledge_base())
+    in_office = pipeline.predict(points, support_plane=plane, room="office")
+    in_kitchen = pipeline.predict(points, support_plane=plane, room="kitchen")
+    again = pipeline.reconsider(in_office, room="kitchen")
+    assert again.fitted is in_office.fitted and again.candidates is in_office.candidates  # not refitted
+    assert in_office.prediction.affordances != in_kitchen.prediction.affordances  # the room matters here
+    assert again.prediction.affordances == in_kitchen.prediction.affordances
+    assert [r.pose.to_dict() for r in again.grasps.after] == [r.pose.to_dict() for r in in_kitchen.grasps.after]
+    assert again.timings_s["fit"] == in_office.timings_s["fit"]
+    with pytest.raises(InputError, match="room"):
+        pipeline.reconsider(in_office, room="garage")
+
+
 def test_inputs_the_perceiver_cannot_use_fail_before_the_fit(monkeypatch, cup):
     points, _ = cup
     monkeypatch.setattr("affordgrasp.pipeline.fit_cloud", lambda *a, **k: pytest.fail("the fit ran"))

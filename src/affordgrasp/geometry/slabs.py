@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from affordgrasp.errors import InputError
 from affordgrasp.geometry.superquadric import Superquadric
 
-__all__ = ["SlabOptions", "vertical_axis", "slab_indices", "central_slabs", "heights_above", "sector_indices"]
+__all__ = ["SlabOptions", "vertical_axis", "slab_indices", "central_slabs", "sector_indices"]
 
 
 @dataclass(frozen=True)
@@ -91,12 +91,6 @@ def central_slabs(options: SlabOptions = SlabOptions()) -> tuple[int, ...]:
     """The indices of the central band (3, 4, 5, 6 for 4 of 10)."""
     first = (options.n_slabs - options.central) // 2
     return tuple(range(first, first + options.central))
-
-
-def heights_above(points_m: ArrayLike, normal: ArrayLike, offset_m: float) -> NDArray[np.float64]:
-    """(n,) signed distance of each point above the plane n . p + d = 0, metres."""
-    points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    return points @ _unit(normal, "normal") + float(offset_m) / float(np.linalg.norm(normal))
 
 
 def sector_indices(points_m: ArrayLike, centre_m: ArrayLike, axis: ArrayLike, *, sector_rad: float) -> NDArray[np.int64]:
