@@ -189,15 +189,15 @@ class PoseOptions:
         Samples along a closing line used to bracket the object's chord (odd, so the grasp
         point itself is one of them).
     bisection_steps
-        Bisection steps refining each end of a chord; 20 steps shrink a grid bracket of
-        about a millimetre to about a nanometre.
+        Bisection steps refining each end of a chord; 10 steps shrink a grid bracket of
+        about a millimetre to about a micrometre, far below any hand's tolerance.
     """
 
     support_tolerance: float = 1e-9
     max_tilt_rad: float = float(np.deg2rad(30.0))
     min_axis_projection: float = 0.1
     chord_samples: int = 257
-    bisection_steps: int = 20
+    bisection_steps: int = 10
 
     def __post_init__(self) -> None:
         samples = self.chord_samples
