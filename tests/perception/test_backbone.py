@@ -15,7 +15,6 @@ from numpy.typing import NDArray
 from affordgrasp.datasets.builtin import build_builtin
 from affordgrasp.errors import InputError
 from affordgrasp.perception.backbone import (
-    IMAGENET_CLASSES,
     Backbone,
     BackboneOutput,
     CachedBackbone,
@@ -25,6 +24,7 @@ from affordgrasp.perception.backbone import (
     check_images,
     imagenet_input,
 )
+from affordgrasp.perception.imagenet import N_CLASSES
 
 # ImageNet-1k ids: 504 coffee mug, 968 cup, 967 espresso, 849 teapot.
 CUP_CLASSES = {504, 968, 967, 849}
@@ -74,7 +74,7 @@ class CountingBackbone:
         features = np.resize(features, (len(checked), self.feature_dim))
         if not self.has_imagenet_head:
             return BackboneOutput(features)
-        logits = np.sin(np.outer(features.sum(axis=1), np.arange(IMAGENET_CLASSES)))
+        logits = np.sin(np.outer(features.sum(axis=1), np.arange(N_CLASSES)))
         probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
         return BackboneOutput(features, probs)
 

@@ -20,11 +20,12 @@ from affordgrasp.report import (
     ReportOptions,
     ReportRegion,
     ReportTable,
-    bar_png,
+    annotated_value,
     check_report,
     find_chromium,
     object_figure,
     object_png,
+    write_png,
     write_report,
 )
 
@@ -58,6 +59,17 @@ def region(rng: np.random.Generator, cloud: np.ndarray, centre: np.ndarray, rank
     return ReportRegion(rank=rank, points_m=points, centroid_m=centroid, score=1.0 / rank, position_m=position,
                         quaternion_xyzw=rotation.as_quat(), width_m=0.05 + 0.01 * rng.random(),
                         feasible=rank != 3, hand_mesh=hand_mesh)
+
+
+def bar_chart(path: Path) -> Path:
+    """A small matplotlib bar chart, written with :func:`write_png`."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(3.0, 2.0))
+    FigureCanvasAgg(figure)
+    figure.add_subplot().barh([0, 1], [0.9, 0.55])
+    return write_png(figure, path, dpi=80)
 
 
 def report_object(name: str, seed: int, *, n_points: int, with_images: bool) -> ReportObject:
@@ -99,8 +111,7 @@ def objects() -> tuple[ReportObject, ReportObject]:
 @pytest.fixture(scope="module")
 def report(objects, tmp_path_factory) -> tuple[Path, list[tuple[int, int]]]:
     out_dir = tmp_path_factory.mktemp("report")
-    chart = out_dir.parent / "accuracy.png"
-    bar_png("accuracy <per attribute>", ["shape", "texture"], [0.9, 0.55], chart)
+    chart = bar_chart(out_dir.parent / "accuracy.png")
     table = ReportTable("accuracy & coverage", ("attribute", "accuracy"), (("shape", "0.90"), ("texture", "<0.6>")))
     calls: list[tuple[int, int]] = []
     index = write_report(out_dir, objects, title="demo <report>", tables=[table],
@@ -193,13 +204,26 @@ def test_object_figure_layers(objects) -> None:
 
 def test_pngs(objects, tmp_path: Path) -> None:
     object_png(objects[0], tmp_path / "object.png")
-    bar_png("accuracy", ["a", "b", "c"], [0.1, 0.5, 1.0], tmp_path / "bars.png")
-    for name in ("object.png", "bars.png"):
-        with Image.open(tmp_path / name) as image:
-            assert image.format == "PNG" and min(image.size) > 100
-    assert sorted(path.name for path in tmp_path.iterdir()) == ["bars.png", "object.png"]  # no temporary left
-    with pytest.raises(InputError, match="one finite value per label"):
-        bar_png("accuracy", ["a", "b"], [0.1], tmp_path / "bad.png")
+    with Image.open(tmp_path / "object.png") as image:
+        assert image.format == "PNG" and min(image.size) > 100
+    assert [path.name for path in tmp_path.iterdir()] == ["object.png"]  # no temporary left
+
+
+def test_pngs_are_byte_identical_for_identical_figures(objects, tmp_path: Path) -> None:
+    object_png(objects[0], tmp_path / "a.png")
+    object_png(objects[0], tmp_path / "b.png")
+    data = (tmp_path / "a.png").read_bytes()
+    assert data == (tmp_path / "b.png").read_bytes()
+    assert b"Software" not in data and b"matplotlib" not in data  # no version stamp
+    assert bar_chart(tmp_path / "c.png").read_bytes() == bar_chart(tmp_path / "d.png").read_bytes()
+
+
+def test_annotated_value_falls_back_to_the_plural() -> None:
+    truth = {"shape": "box", "environments": ["kitchen", "office"]}
+    assert annotated_value(truth, "shape") == "box"
+    assert annotated_value(truth, "environment") == ["kitchen", "office"]
+    assert annotated_value({"environment": "kitchen", "environments": ["office"]}, "environment") == "kitchen"
+    assert annotated_value(truth, "texture") is None
 
 
 # ---------------------------------------------------------------------------- page

@@ -14,7 +14,7 @@ from affordgrasp.cli._app import app
 from affordgrasp.cli._common import console, print_json, reported_errors
 from affordgrasp.errors import InputError
 from affordgrasp.io.clouds import UNIT_TO_METRES, Cloud, read_cloud
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.io.preprocess import PreprocessOptions
 from affordgrasp.pipeline import FittedCloud, fit_cloud, plan_grasps
 
@@ -63,7 +63,7 @@ def fit_command(
         if mesh_out is not None:
             mesh = fitted.superquadric.to_mesh()
             try:
-                atomic_write(mesh_out, lambda stream: stream.write(mesh.export(file_type="ply")))
+                atomic_write_bytes(mesh_out, mesh.export(file_type="ply"))
             except OSError as exc:
                 raise InputError(f"cannot write --mesh-out {mesh_out}: {exc.strerror or exc}") from None
     payload = {"cloud": str(cloud), **fitted.to_dict()}

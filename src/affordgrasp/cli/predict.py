@@ -19,7 +19,7 @@ from affordgrasp.cli._common import _jsonable, console, err_console, print_json,
 from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load, _parse_point
 from affordgrasp.cli.knowledge import _RAY_ADDRESS, _WORKERS, ExecutorName, ReasonerName, _executor
 from affordgrasp.errors import AffordGraspError, CloudFormatError, DatasetError, InputError
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 
 
 class RosVersion(str, enum.Enum):
@@ -214,7 +214,7 @@ def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | N
         raise DatasetError(f"expected at least one view of {root} to be predicted, got none ({len(failed)} failed)")
     if out is not None:
         text = "".join(line + "\n" for line in lines).encode()
-        atomic_write(out, lambda stream: stream.write(text))
+        atomic_write_bytes(out, text)
     summary = {"views": len(results), "predicted": len(lines), "failed": failed,
                "out": None if out is None else str(out)}
     if json_output:

@@ -79,7 +79,7 @@ from affordgrasp.datasets._render import (
 )
 from affordgrasp.errors import CloudFormatError, DatasetError, InputError, UnknownLabelError
 from affordgrasp.io.clouds import Cloud, read_cloud, write_cloud
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.io.preprocess import SupportPlane
 
 __all__ = [
@@ -296,7 +296,7 @@ def _make_dir(path: Path, *, parents: bool) -> None:
 
 def _write_bytes(path: Path, data: bytes) -> None:
     try:
-        atomic_write(path, lambda stream: stream.write(data))
+        atomic_write_bytes(path, data)
     except OSError as exc:
         raise DatasetError(f"{path}: cannot write: {exc.strerror or exc}") from None
 

@@ -19,7 +19,6 @@ left alone), so the same evaluation gives the same bytes. Files are written atom
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -30,7 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from affordgrasp.errors import InputError
-from affordgrasp.io.files import atomic_write
+from affordgrasp.report.figures import write_png
+from affordgrasp.report.model import annotated_value
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -89,7 +89,7 @@ class FigureOptions:
 
 def _annotated(truth: Mapping[str, Any], attribute: Attribute) -> tuple[str, ...]:
     """The entities a view's annotation gives ``attribute`` (``environment`` -> ``environments``)."""
-    value = truth.get(attribute.name, truth.get(f"{attribute.name}s"))
+    value = annotated_value(truth, attribute.name)
     if value is None:
         return ()
     return (value,) if isinstance(value, str) else tuple(value)
@@ -214,16 +214,6 @@ def _figure(n_panels: int, n_cols: int, options: FigureOptions, *, width_scale: 
     return figure, axes[:n_panels]
 
 
-def _save(figure: Figure, path: str | os.PathLike[str], options: FigureOptions) -> Path:
-    buffer = io.BytesIO()
-    # no "Software" entry: the bytes then depend on the drawing alone
-    figure.savefig(buffer, format="png", dpi=options.dpi, metadata={"Software": None})
-    data = buffer.getvalue()
-    target = Path(path)
-    atomic_write(target, lambda stream: stream.write(data))
-    return target
-
-
 def _panel_label(k: int) -> str:
     return f"({chr(ord('a') + k)})"
 
@@ -253,7 +243,7 @@ def posterior_boxplots(evaluation: KBEvaluation, path: str | os.PathLike[str], *
         ax.set_title(f"{_panel_label(k)} {name}")
         ax.grid(axis="y", alpha=0.3)
     figure.suptitle(f"Posterior of the annotated entity, {len(evaluation.views)} held-out views")
-    return _save(figure, path, options)
+    return write_png(figure, path, options.dpi)
 
 
 def affordance_boxplots(evaluation: KBEvaluation, path: str | os.PathLike[str], *,
@@ -281,7 +271,7 @@ def affordance_boxplots(evaluation: KBEvaluation, path: str | os.PathLike[str], 
                      fontsize="medium")
         ax.grid(axis="y", alpha=0.3)
     figure.suptitle("Probability of the annotated affordances, without and with the environment")
-    return _save(figure, path, options)
+    return write_png(figure, path, options.dpi)
 
 
 def confusion_matrices(evaluation: KBEvaluation, path: str | os.PathLike[str], *, reasoner: str = "bayes",
@@ -312,7 +302,7 @@ def confusion_matrices(evaluation: KBEvaluation, path: str | os.PathLike[str], *
         ax.set_title(f"{_panel_label(k)} environment: {condition} ({reasoner})\n"
                      f"diagonal average {100 * diagonal:.1f} %, n = {int(matrix.sum())}", fontsize="medium")
     figure.colorbar(image, ax=axes, shrink=0.8, label="fraction of the row")
-    return _save(figure, path, options)
+    return write_png(figure, path, options.dpi)
 
 
 def parallel_coordinates(evaluation: KBEvaluation, path: str | os.PathLike[str], *,
@@ -351,4 +341,4 @@ def parallel_coordinates(evaluation: KBEvaluation, path: str | os.PathLike[str],
     handles += [Line2D([], [], color="0.3", linestyle="-", label="right"),
                 Line2D([], [], color="0.3", linestyle="--", label="wrong")]
     figure.legend(handles=handles, loc="outside right center", fontsize="small", title="first affordance")
-    return _save(figure, path, options)
+    return write_png(figure, path, options.dpi)

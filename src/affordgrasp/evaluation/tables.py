@@ -18,7 +18,7 @@ from pathlib import Path
 
 from affordgrasp.errors import InputError
 from affordgrasp.evaluation.kb import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.report.model import ReportTable as Table
 
 __all__ = ["MISSING", "SOURCE_ORDER", "THESIS_ZERO_SHOT_ACCURACY", "Table", "affordance_table", "attribute_table",
@@ -61,7 +61,7 @@ def write_csv(table: Table, path: str | os.PathLike[str]) -> Path:
     writer.writerows(table.rows)
     data = buffer.getvalue().encode("utf-8")
     target = Path(path)
-    atomic_write(target, lambda stream: stream.write(data))
+    atomic_write_bytes(target, data)
     return target
 
 
@@ -70,7 +70,7 @@ def write_table(table: Table, out_dir: str | os.PathLike[str], name: str) -> dic
     in the existing folder ``out_dir``, each atomically; returns file name -> path."""
     out = Path(out_dir)
     markdown = (to_markdown(table) + "\n").encode("utf-8")
-    atomic_write(out / f"{name}.md", lambda stream: stream.write(markdown))
+    atomic_write_bytes(out / f"{name}.md", markdown)
     return {f"{name}.md": out / f"{name}.md", f"{name}.csv": write_csv(table, out / f"{name}.csv")}
 
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from affordgrasp.errors import DatasetError, InputError
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
 from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.knowledge.schema import Schema
@@ -45,6 +45,9 @@ __all__ = ["NAMESPACE", "kb_to_graph", "save_kb", "load_kb", "load_graph", "load
            "record_predictions"]
 
 NAMESPACE = "urn:affordgrasp:"
+_DECLARE_AG = "PREFIX ag:"
+# query() prepends these to a query that does not declare ag: itself.
+_QUERY_PREFIXES = f"{_DECLARE_AG} <{NAMESPACE}>\nPREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#>\n"
 FORMAT_VERSION = 1
 
 
@@ -136,7 +139,7 @@ def _add_entities(graph: Any, node: Any, schema: Schema, observation: Observatio
 
 def _write_graph(graph: Any, path: Path) -> None:
     data = graph.serialize(format="turtle").encode("utf-8")
-    atomic_write(path, lambda stream: stream.write(data))
+    atomic_write_bytes(path, data)
 
 
 def save_kb(kb: KnowledgeBase, path: str | Path) -> Path:
@@ -247,8 +250,7 @@ def query(path: str | Path, sparql: str) -> list[dict[str, Any]]:
     """Run a SPARQL query on a knowledge-base file; rows as {variable: value} (IRIs in the
     ``ag:`` namespace shortened to ``ag:name``). ASK queries give one row ``{"ask": bool}``."""
     graph = load_graph(path)
-    prefixes = "PREFIX ag: <urn:affordgrasp:>\nPREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#>\n"
-    text = sparql if "PREFIX ag:" in sparql else prefixes + sparql
+    text = sparql if _DECLARE_AG in sparql else _QUERY_PREFIXES + sparql
     try:
         result = graph.query(text)
     except Exception as exc:  # pyparsing / rdflib errors share no base class

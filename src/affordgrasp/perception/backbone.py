@@ -59,9 +59,9 @@ from PIL import Image
 from affordgrasp._checks import check_count
 from affordgrasp.errors import InputError
 from affordgrasp.io.files import atomic_write
+from affordgrasp.perception.imagenet import N_CLASSES
 
 __all__ = [
-    "IMAGENET_CLASSES",
     "Backbone",
     "BackboneOutput",
     "CachedBackbone",
@@ -73,10 +73,6 @@ __all__ = [
 ]
 
 _LOG = logging.getLogger(__name__)
-
-IMAGENET_CLASSES = 1000
-"""Number of ImageNet-1k classes, the width of :attr:`BackboneOutput.imagenet_probs`."""
-
 
 @dataclass(frozen=True, eq=False)
 class BackboneOutput:
@@ -101,8 +97,8 @@ class BackboneOutput:
         object.__setattr__(self, "features", features)
         if self.imagenet_probs is not None:
             probs = _readonly_float32(self.imagenet_probs, "imagenet_probs")
-            if probs.shape != (len(features), IMAGENET_CLASSES):
-                raise InputError(f"expected imagenet_probs of shape {(len(features), IMAGENET_CLASSES)}, "
+            if probs.shape != (len(features), N_CLASSES):
+                raise InputError(f"expected imagenet_probs of shape {(len(features), N_CLASSES)}, "
                                  f"got shape {probs.shape}")
             object.__setattr__(self, "imagenet_probs", probs)
 
@@ -429,8 +425,8 @@ def _cache_entry_problem(backbone: Backbone, name: str, features: NDArray[Any], 
         return f"expected float32 features of shape ({backbone.feature_dim},), got {features.dtype} {features.shape}"
     if (probs is not None) != backbone.has_imagenet_head:
         return f"expected ImageNet probabilities {'' if backbone.has_imagenet_head else 'not '}to be stored"
-    if probs is not None and (probs.dtype != np.float32 or probs.shape != (IMAGENET_CLASSES,)):
-        return f"expected float32 probabilities of shape ({IMAGENET_CLASSES},), got {probs.dtype} {probs.shape}"
+    if probs is not None and (probs.dtype != np.float32 or probs.shape != (N_CLASSES,)):
+        return f"expected float32 probabilities of shape ({N_CLASSES},), got {probs.dtype} {probs.shape}"
     if not (np.isfinite(features).all() and (probs is None or np.isfinite(probs).all())):
         return "expected finite values, got NaN or infinity"
     return ""
@@ -471,7 +467,7 @@ class CachedBackbone:
         """Outputs for ``images``, each (h, w, 3) uint8 RGB of any size, in input order."""
         checked = check_images(images)
         features = np.empty((len(checked), self.feature_dim), dtype=np.float32)
-        probs = np.empty((len(checked), IMAGENET_CLASSES), dtype=np.float32) if self.has_imagenet_head else None
+        probs = np.empty((len(checked), N_CLASSES), dtype=np.float32) if self.has_imagenet_head else None
         misses: dict[str, list[int]] = {}
         for i, image in enumerate(checked):
             key = self.cache.key(self.name, image)

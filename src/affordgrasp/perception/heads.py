@@ -121,7 +121,8 @@ class AttributeHead(ClassifierMixin, BaseEstimator):
         if len(self.classes_) < 2:
             raise InputError(f"expected at least two classes to learn, got {self.classes_.tolist()}")
         self.mean_ = X.mean(axis=0)
-        self.scale_ = np.where(X.std(axis=0) > 0.0, X.std(axis=0), 1.0)
+        std = X.std(axis=0)
+        self.scale_ = np.where(std > 0.0, std, 1.0)
         Z = (X - self.mean_) / self.scale_
 
         # Out-of-fold logits for the temperature.

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import html
 import io
-from collections.abc import Sequence
+import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import plotly.graph_objects as go
@@ -24,10 +25,13 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.errors import InputError
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.report.model import Mesh, ReportObject, ReportRegion
 
-__all__ = ["FigureOptions", "bar_png", "object_figure", "object_png"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["FigureOptions", "object_figure", "object_png", "write_png"]
 
 # Regions after affordance reasoning in strong colours, before it in pale ones.
 _AFTER_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
@@ -65,9 +69,6 @@ class FigureOptions:
         Height of the 3-D view, pixels.
     png_size_in
         ``(width, height)`` of the object PNG, inches.
-
-    bar_width_in, bar_row_in
-        Width of a bar chart, and height per bar, inches.
     png_dpi
         Resolution of the PNGs, dots per inch.
     """
@@ -87,8 +88,6 @@ class FigureOptions:
     hand_opacity: float = 0.35
     view_height_px: int = 560
     png_size_in: tuple[float, float] = (10.0, 4.5)
-    bar_width_in: float = 7.0
-    bar_row_in: float = 0.4
     png_dpi: int = 110
 
     def __post_init__(self) -> None:
@@ -102,7 +101,7 @@ class FigureOptions:
             if not 0 < getattr(self, name) <= 1:
                 raise InputError(f"expected {name} in (0, 1], got {getattr(self, name)!r}")
         for name in ("cloud_marker_px", "candidate_marker_px", "region_marker_px", "pose_marker_px",
-                     "arrow_line_px", "arrow_fraction", "bar_width_in", "bar_row_in"):
+                     "arrow_line_px", "arrow_fraction"):
             if not getattr(self, name) > 0:
                 raise InputError(f"expected {name} > 0, got {getattr(self, name)!r}")
         if len(self.png_size_in) != 2 or min(self.png_size_in) <= 0:
@@ -218,9 +217,11 @@ def object_png(obj: ReportObject, path: Path, options: FigureOptions = FigureOpt
     Each region's candidates are drawn in its colour (the same as in :func:`object_figure`)
     and its centroid as a black cross labelled with its rank.
     """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=options.png_size_in, dpi=options.png_dpi, layout="constrained")
+    FigureCanvasAgg(figure)
     axes = figure.add_subplot(1, 2, 1, projection="3d")
     cloud = _strided(obj.points_m, options.max_cloud_points)
     colours = _CLOUD_COLOUR if obj.colors_rgb is None else _strided(obj.colors_rgb, options.max_cloud_points) / 255
@@ -245,30 +246,7 @@ def object_png(obj: ReportObject, path: Path, options: FigureOptions = FigureOpt
         image.imshow(obj.rgb)
     image.set_axis_off()
     figure.suptitle(_plain(f"{obj.name} (frame {obj.frame_id})"))
-    _save(figure, path, options.png_dpi)
-
-
-def bar_png(title: str, labels: Sequence[str], values: Sequence[float], path: Path,
-            options: FigureOptions = FigureOptions()) -> None:
-    """Write a horizontal bar chart of ``values`` (e.g. accuracies), one labelled bar each, top to bottom."""
-    from matplotlib.figure import Figure
-
-    labels = [str(label) for label in labels]
-    numbers = np.asarray(values, dtype=np.float64)
-    if numbers.shape != (len(labels),) or not labels or not np.all(np.isfinite(numbers)):
-        raise InputError(f"expected one finite value per label for chart {title!r}, "
-                         f"got {len(labels)} labels and values {np.asarray(values).tolist()}")
-    height_in = options.bar_row_in * (len(labels) + 2)
-    figure = Figure(figsize=(options.bar_width_in, height_in), dpi=options.png_dpi, layout="constrained")
-    axes = figure.add_subplot()
-    rows = np.arange(len(labels))
-    bars = axes.barh(rows, numbers, color=_AFTER_COLOURS[1])
-    axes.bar_label(bars, labels=[f"{value:.3g}" for value in numbers], padding=3, fontsize=8)
-    axes.set_yticks(rows, labels=[_plain(label) for label in labels])
-    axes.invert_yaxis()
-    axes.margins(x=0.15)
-    axes.set_title(_plain(title))
-    _save(figure, path, options.png_dpi)
+    write_png(figure, path, options.png_dpi)
 
 
 def _plain(text: str) -> str:
@@ -276,11 +254,11 @@ def _plain(text: str) -> str:
     return text.replace("$", r"\$")
 
 
-def _save(figure, path: Path, dpi: int) -> None:  # figure: matplotlib.figure.Figure
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(figure)
+def write_png(figure: Figure, path: str | os.PathLike[str], dpi: int) -> Path:
+    """Write ``figure`` to ``path`` as a PNG, atomically; identical figures give identical bytes."""
     buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=dpi)
-    data = buffer.getvalue()
-    atomic_write(Path(path), lambda stream: stream.write(data))
+    # no "Software" entry (matplotlib's version): the bytes then depend on the drawing alone
+    figure.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
+    target = Path(path)
+    atomic_write_bytes(target, buffer.getvalue())
+    return target

@@ -33,9 +33,9 @@ import numpy as np
 from PIL import Image
 
 from affordgrasp.errors import InputError
-from affordgrasp.io.files import atomic_write
+from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.report.figures import FigureOptions, object_figure, object_png
-from affordgrasp.report.model import ReportObject, ReportRegion, ReportTable
+from affordgrasp.report.model import ReportObject, ReportRegion, ReportTable, annotated_value
 
 __all__ = ["ReportOptions", "write_report"]
 
@@ -154,13 +154,13 @@ def write_report(out_dir: Path, objects: Sequence[ReportObject], *, title: str,
 
     (out_dir / "objects").mkdir(parents=True, exist_ok=True)
     plotly_js = resources.files("plotly").joinpath(*_PLOTLY_JS).read_bytes()
-    _write_bytes(out_dir / "plotly.min.js", plotly_js)
+    atomic_write_bytes(out_dir / "plotly.min.js", plotly_js)
 
     figure_parts = []
     if figure_data:
         (out_dir / "figures").mkdir(exist_ok=True)
     for stem, (caption, data) in zip(_stems(Path(path).stem for _, path in figures), figure_data, strict=True):
-        _write_bytes(out_dir / "figures" / f"{stem}.png", data)
+        atomic_write_bytes(out_dir / "figures" / f"{stem}.png", data)
         figure_parts.append(f'<figure><img src="figures/{_e(stem)}.png" alt="{_e(caption)}">'
                             f"<figcaption>{_e(caption)}</figcaption></figure>")
 
@@ -199,7 +199,7 @@ def write_report(out_dir: Path, objects: Sequence[ReportObject], *, title: str,
         "",
     ])
     index_html = out_dir / "index.html"
-    _write_bytes(index_html, page.encode("utf-8"))
+    atomic_write_bytes(index_html, page.encode("utf-8"))
     logger.info("wrote report %s (%d objects, %d tables, %d figures)", index_html, len(objects), len(tables),
                 len(figure_data))
     return index_html
@@ -212,7 +212,7 @@ def _object_section(obj: ReportObject, stem: str, index: int, out_dir: Path, opt
     if obj.rgb is not None:
         buffer = BytesIO()
         Image.fromarray(obj.rgb).save(buffer, format="PNG")
-        _write_bytes(out_dir / "objects" / f"{stem}_crop.png", buffer.getvalue())
+        atomic_write_bytes(out_dir / "objects" / f"{stem}_crop.png", buffer.getvalue())
         crop = f'<img class="crop" src="objects/{_e(stem)}_crop.png" alt="RGB crop of {_e(obj.name)}">'
     view = object_figure(obj, options.figures).to_html(full_html=False, include_plotlyjs=False,
                                                        div_id=f"view-{index}", config={"displaylogo": False})
@@ -240,7 +240,7 @@ def _object_section(obj: ReportObject, stem: str, index: int, out_dir: Path, opt
 
 
 def _attributes_table(obj: ReportObject) -> str:
-    truth = {attribute: _truth(obj.truth, attribute) for attribute in obj.attributes}
+    truth = {attribute: annotated_value(obj.truth, attribute) for attribute in obj.attributes}
     annotated = any(value is not None for value in truth.values())
     columns = ("attribute", "best", "p", "source", "reason") + (("annotated",) if annotated else ())
     rows = []
@@ -295,11 +295,6 @@ def _table(columns: Sequence[str], rows: Iterable[Sequence[str]], *, caption: st
     if not body:
         body = f'<tr><td colspan="{len(columns)}" class="muted">none</td></tr>'
     return f"<table><caption>{_e(caption)}</caption><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
-
-def _truth(truth: Mapping[str, Any], attribute: str) -> Any:
-    """The annotation of ``attribute``, also found under its plural (``environment`` -> ``environments``)."""
-    return truth.get(attribute, truth.get(f"{attribute}s"))
 
 
 def _as_list(value: Any) -> list[Any]:
@@ -359,7 +354,3 @@ def _png_bytes(path: Path) -> bytes:
     if not data.startswith(_PNG_SIGNATURE):
         raise InputError(f"expected a PNG file for a report figure, got other bytes in {path}")
     return data
-
-
-def _write_bytes(path: Path, data: bytes) -> None:
-    atomic_write(path, lambda stream: stream.write(data))

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from affordgrasp.errors import InputError
 
-__all__ = ["Mesh", "ReportObject", "ReportRegion", "ReportTable"]
+__all__ = ["Mesh", "ReportObject", "ReportRegion", "ReportTable", "annotated_value"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -304,3 +304,10 @@ def _text(value: Any, what: str, *, allow_empty: bool = False) -> str:
     if not isinstance(value, str) or not (value or allow_empty):
         raise InputError(f"expected {what} as a {'' if allow_empty else 'non-empty '}string, got {value!r}")
     return value
+
+
+def annotated_value(truth: Mapping[str, Any], attribute: str) -> Any:
+    """The annotation of ``attribute`` in ``truth`` (an annotation's ``to_dict``, as in
+    :attr:`ReportObject.truth`), also found under its plural (``environment`` ->
+    ``environments``); None when it has none."""
+    return truth.get(attribute, truth.get(f"{attribute}s"))
