@@ -97,6 +97,20 @@ def test_full_view_recovery_with_noise_and_outliers(seed):
     assert _iou(truth, fit) >= 0.8  # the benchmark's success criterion
 
 
+def test_em_stops_once_the_weights_settle():
+    # Without outliers every point stays an inlier: a second round would only re-run LM from
+    # where the first ended.
+    rng = np.random.default_rng(4)
+    truth = random_superquadric(rng)
+    cloud = view_cloud(truth, rng, noise=0.01)
+    early = fit_superquadric(cloud.points_m, rng=np.random.default_rng(1))
+    every = fit_superquadric(cloud.points_m, options=FitOptions(em_tolerance=0.0), rng=np.random.default_rng(1))
+    assert early.iterations < every.iterations
+    assert _iou(truth, early) >= 0.98 and abs(_iou(truth, early) - _iou(truth, every)) < 0.005
+    with pytest.raises(InputError, match="em_tolerance"):
+        FitOptions(em_tolerance=-1.0)
+
+
 def test_full_view_recovery_under_heavy_noise():
     # Noise of 5 % of the largest semi-axis is a quarter of the thinnest plates' thickness.
     rng = np.random.default_rng(3)

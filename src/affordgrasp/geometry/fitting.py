@@ -107,6 +107,9 @@ class FitOptions:
         an inlier (Gaussian distance to the surface, sigma re-estimated each round) or an outlier
         (uniform over the object's extent); each round re-weights the points by their inlier
         probability and runs LM on the weighted cost.
+    em_tolerance
+        The EM stops early once a round would move the inlier weights by less than this
+        fraction of their sum (summed absolute change).
     outlier_prior
         Starting fraction of outliers; 0 turns the outlier model off.
     sigma_floor
@@ -164,6 +167,7 @@ class FitOptions:
     relative_tolerance: float = 1e-5
     refine_starts: int = 1
     em_rounds: int = 2
+    em_tolerance: float = 5e-4
     outlier_prior: float = 0.1
     sigma_floor: float = 0.002
     noise_iterations: int = 30
@@ -197,7 +201,7 @@ class FitOptions:
         for name in ("screen_iterations", "max_iterations", "em_rounds", "noise_iterations", "silhouette_points", "silhouette_layers"):
             if getattr(self, name) < 1:
                 raise InputError(f"expected {name} >= 1, got {getattr(self, name)}")
-        for name in ("free_space_weight", "support_weight", "free_space_offset", "silhouette_offset"):
+        for name in ("free_space_weight", "support_weight", "free_space_offset", "silhouette_offset", "em_tolerance"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"expected {name} >= 0, got {getattr(self, name)}")
         for name in ("sigma_floor", "density_ratio", "inlier_sigmas", "relative_tolerance", "max_extent_m", "free_space_margin"):
@@ -430,7 +434,7 @@ class _Problem:
     @cached_property
     def stacked_points(self) -> NDArray[np.float64]:
         """Data points, then free-space points."""
-        return np.concatenate([self.points, self.free_space])
+        return np.concatenate([self.points, self.free_space]) if self.free_space.shape[0] else self.points
 
     def take(self, index: NDArray[np.int64]) -> _Problem:
         """The problem for a subset of the states (per-state weights follow them)."""
@@ -545,10 +549,13 @@ def _residuals(
     terms = log_terms(p, states.scale[:, None, :], states.exps[:, None, :])
     # The cost is sum(w r^2) over data points (the EM's weighted least squares), so residuals
     # carry sqrt(w); free-space and support weights multiply their residuals directly.
-    weight = np.empty(terms.log_f.shape)
-    weight[:, :n_data] = np.sqrt(problem.weights)
-    weight[:, n_data:] = np.asarray(problem.free_space_weight, dtype=np.float64).reshape(-1, 1)
-    weight[:, n_data:] *= terms.log_f[:, n_data:] < 0.0  # free space counts only where violated
+    if problem.free_space.shape[0]:
+        weight = np.empty(terms.log_f.shape)
+        weight[:, :n_data] = np.sqrt(problem.weights)
+        weight[:, n_data:] = np.asarray(problem.free_space_weight, dtype=np.float64).reshape(-1, 1)
+        weight[:, n_data:] *= terms.log_f[:, n_data:] < 0.0  # free space counts only where violated
+    else:
+        weight = np.sqrt(problem.weights)  # (n,) or (S, n): broadcasts
     kind = "euclidean" if problem.euclidean else "algebraic"
     r, jac = _distance_rows(states, p, terms, kind, n_data, weight=weight, jacobian=jacobian)
     pieces, jac_pieces = [r], [jac]
@@ -780,6 +787,7 @@ def _levenberg_marquardt(
     # Parameter magnitudes that make a step "small": metres for lengths, 1 for exponents and radians.
     typical = np.concatenate([np.full(3, extent), np.ones(2), np.full(3, extent), np.ones(3)])
     state_iterations = 0
+    sub, sub_size = problem, states.size
     for _ in range(max_iterations):
         state_iterations += active.size
         jtj_a, jtr_a = jtj[active], jtr[active]
@@ -788,8 +796,10 @@ def _levenberg_marquardt(
         step = -np.linalg.solve(lhs, jtr_a[..., None])[..., 0]
         # The cost reduction the linearised model predicts: -(2 h.J^T r + h.J^T J h).
         predicted = -(2.0 * np.einsum("si,si->s", step, jtr_a) + np.einsum("si,sij,sj->s", step, jtj_a, step))
-        trial = states.take(active).stepped(step, max_scale)
-        r_new, jac_new = _residuals(trial, problem.take(active), jacobian=True)
+        if active.size != sub_size:  # the active set only shrinks
+            sub, sub_size = problem.take(active), active.size
+        trial = (states if active.size == states.size else states.take(active)).stepped(step, max_scale)
+        r_new, jac_new = _residuals(trial, sub, jacobian=True)
         cost_new = np.einsum("sn,sn->s", r_new, r_new)
         better = cost_new < cost[active]
         small_step = np.max(np.abs(step) / typical, axis=1) < rtol
@@ -1016,18 +1026,26 @@ def _em_fit(
     outlier_share = np.full(states.size, opts.outlier_prior)
     iters_total = 0
     cost = np.zeros(states.size)
+    previous = None
     for round_i in range(rounds):
+        visibility_round = seen_from is not None and round_i == rounds - 1
         if round_i == 0 and initial_weights is not None:
             weights = np.broadcast_to(initial_weights, (states.size, points.shape[0]))
         else:
             distance = _distances(states, points, kind) if distance is None else distance
             weights, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
+            # Converged: the weights barely moved, so this round's LM would start at its optimum
+            # (unless the visibility residuals join in now).
+            if previous is not None and not visibility_round and np.all(
+                    np.abs(weights - previous).sum(axis=1) <= opts.em_tolerance * previous.sum(axis=1)):
+                break
+        previous = weights
         # Only free-space points near a model can be violated within one round.
         near = _free_space_near(states, free_space, opts.free_space_margin)
         to_data_units = _metres_to_residual_units(states, euclidean)
         seen = None
         # The visibility check joins in the last round, once the model is close.
-        if seen_from is not None and round_i == rounds - 1:
+        if visibility_round:
             if sigma is None:
                 sigma = _robust_sigma(_distances(states, points, kind), sigma_floor)
             seen = _Seen.build(
