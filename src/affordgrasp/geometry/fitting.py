@@ -982,14 +982,13 @@ def _distances(states: _States, points: NDArray[np.float64], kind: str = "radial
 
 @dataclass(frozen=True)
 class _EMResult:
-    """What :func:`_em_fit` found, per state: LM cost, inlier weights (S, n), noise sigma
-    (metres or eq. 3.3 units), score, the LM iterations summed over the states and the final
-    LM damping. The score is the mixture log-likelihood of the distances minus the
-    free-space violations in the same units, so starts with different weights compare fairly."""
+    """What :func:`_em_fit` found, per state: LM cost, noise sigma (metres or eq. 3.3 units),
+    score, the LM iterations summed over the states and the final LM damping. The score is
+    the mixture log-likelihood of the distances minus the free-space violations in the same
+    units, so starts with different weights compare fairly."""
 
     states: _States
     cost: NDArray[np.float64]
-    weights: NDArray[np.float64] | None
     sigma: NDArray[np.float64] | None
     score: NDArray[np.float64] | None
     iterations: int
@@ -1063,8 +1062,8 @@ def _em_fit(
         iters_total += iters
         distance = _distances(states, points, kind)
     if not scored:
-        return _EMResult(states, cost, None, None, None, iters_total, damping)
-    weights, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
+        return _EMResult(states, cost, None, None, iters_total, damping)
+    _, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
     log_inlier = np.log1p(-outlier_share[:, None]) - 0.5 * (distance / sigma[:, None]) ** 2 - np.log(
         np.sqrt(2 * np.pi) * sigma[:, None]
     )
@@ -1074,7 +1073,7 @@ def _em_fit(
     if free_space.shape[0]:
         inside = np.minimum(_distances(states, free_space), 0.0)
         score -= 0.5 * opts.free_space_weight * np.sum((inside / sigma[:, None]) ** 2, axis=1)
-    return _EMResult(states, cost, weights, sigma, score, iters_total, damping)
+    return _EMResult(states, cost, sigma, score, iters_total, damping)
 
 
 def _noise_model(
