@@ -1,7 +1,9 @@
 """End-to-end latency of ``Pipeline.predict`` on one 20k-point cloud with its RGB crop.
 
-The cloud is a built-in-style view of the coffee mug rendered at 1.8 times the camera
-resolution (about 20,000 points); the crop goes through EfficientNet-Lite0; the room is named.
+The cloud is the whole depth crop of a built-in-style view of the coffee mug, the mug and the
+table around it, rendered at 1.4 times the camera resolution (about 20,000 points), as a robot's
+camera sees the object's box: the pipeline finds the table and removes it. The crop goes
+through EfficientNet-Lite0; the room is named.
 Everything runs on one CPU thread (torch and BLAS). After ``--warmup`` runs, ``--runs`` runs
 are timed; the table gives the median time per stage and in total.
 
@@ -33,7 +35,7 @@ from affordgrasp.pipeline import Pipeline, PipelineOptions  # noqa: E402
 
 
 def _median_timings(pipeline: Pipeline, view, runs: int, warmup: int) -> dict[str, float]:
-    cloud = view.load_cloud(frame="camera")
+    cloud = view.load_scene_cloud()
     rgb = view.load_rgb()
     samples = []
     for k in range(warmup + runs):
@@ -51,7 +53,7 @@ def main() -> None:
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
-        dataset = build_builtin(tmp, views=1, elevations_deg=(45.0,), objects=["coffee_mug"], resolution_scale=1.8,
+        dataset = build_builtin(tmp, views=1, elevations_deg=(45.0,), objects=["coffee_mug"], resolution_scale=1.4,
                                 seed=0)
         view = dataset.views[0]
         kb = builtin_knowledge_base()
@@ -59,7 +61,7 @@ def main() -> None:
         ours = _median_timings(Pipeline(kb, backbone=backbone), view, args.runs, args.warmup)
         baseline_options = dataclasses.replace(PipelineOptions(), preprocess=PreprocessOptions())
         base = _median_timings(Pipeline(kb, backbone=backbone, options=baseline_options), view, args.runs, args.warmup)
-        n_points = len(view.load_cloud().points_m)
+        n_points = len(view.load_scene_cloud().points_m)
 
     print(f"predict on {n_points} points + a {view.intrinsics.width}x{view.intrinsics.height} crop, one thread, "
           f"median of {args.runs} runs after {args.warmup} warm-up runs")

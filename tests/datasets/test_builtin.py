@@ -35,6 +35,7 @@ from affordgrasp.datasets.builtin import (
     load_builtin,
 )
 from affordgrasp.errors import CloudFormatError, DatasetError, InputError, UnknownLabelError
+from affordgrasp.io.preprocess import PreprocessOptions, preprocess
 
 SMALL = dict(views=2, elevations_deg=(30.0, 60.0), objects=["mug", "lemon"], resolution_scale=0.5, seed=3)
 
@@ -167,6 +168,21 @@ def test_every_cloud_lies_on_its_mesh(every_object: BuiltinDataset) -> None:
         assert np.median(distances) < 1e-3, view.object_name
         assert np.percentile(distances, 95) < 2e-3, view.object_name
         assert cloud.points_m[:, 2].min() > -1e-3  # nothing below the table top
+
+
+def test_scene_clouds_hold_the_object_and_the_table_the_plane_search_finds(small: BuiltinDataset) -> None:
+    # The object's cloud holds no table; the whole crop does, and RANSAC must find that table.
+    for view in small.views:
+        scene, obj = view.load_scene_cloud().points_m, view.load_cloud().points_m
+        truth = view.table_plane()
+        assert len(scene) > len(obj) and np.mean(np.abs(truth.signed_distance(obj)) < 0.005) < 0.05
+        depth = view.load_depth()
+        np.testing.assert_allclose(scene[view.load_mask()[depth > 0]], obj, atol=1e-6)  # the object's pixels
+        found = preprocess(scene, options=PreprocessOptions(max_points=4000, presample_points=6000),
+                           rng=np.random.default_rng(0)).support_plane
+        assert found is not None, view.rgb_path.name
+        assert found.normal @ truth.normal > np.cos(np.radians(3.0)), view.rgb_path.name
+        assert abs(found.offset_m - truth.offset_m) < 0.005, view.rgb_path.name
 
 
 def test_depth_noise_moves_points_off_the_mesh_by_millimetres(small: BuiltinDataset) -> None:

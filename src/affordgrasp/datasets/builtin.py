@@ -236,6 +236,17 @@ class BuiltinView:
         return Cloud(points_m=points, colors_rgb=cloud.colors_rgb, fields={}, width=len(points), height=1,
                      sensor2cloud=pose)
 
+    def load_scene_cloud(self) -> Cloud:
+        """Every pixel of the crop with a depth reading, with its colour, in the camera frame: the
+        object and the table around it, as a robot's camera sees the object's box (the
+        ``load_cloud`` points are the object's pixels of it)."""
+        from affordgrasp.datasets._render import backproject
+
+        depth, rgb = self.load_depth(), self.load_rgb()
+        points = backproject(depth, np.ones(depth.shape, dtype=bool), self.intrinsics)
+        return Cloud(points_m=points, colors_rgb=np.ascontiguousarray(rgb[depth > 0]), fields={}, width=len(points),
+                     height=1, sensor2cloud=np.eye(4))
+
     def table_plane(self) -> SupportPlane:
         """The table top (z = 0 of the table frame) in the camera frame, normal towards the object."""
         rotation, translation = self.cam2table[:3, :3], self.cam2table[:3, 3]
