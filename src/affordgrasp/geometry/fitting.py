@@ -788,8 +788,9 @@ def _levenberg_marquardt(
     typical = np.concatenate([np.full(3, extent), np.ones(2), np.full(3, extent), np.ones(3)])
     state_iterations = 0
     sub, sub_size = problem, states.size
-    for _ in range(max_iterations):
+    for iteration in range(max_iterations):
         state_iterations += active.size
+        last = iteration == max_iterations - 1  # its Jacobian would never be used
         jtj_a, jtr_a = jtj[active], jtr[active]
         diag = np.einsum("sii->si", jtj_a)
         lhs = jtj_a + (damping[active, None] * np.maximum(diag, _DAMPING.diagonal_floor))[:, :, None] * eye
@@ -799,7 +800,7 @@ def _levenberg_marquardt(
         if active.size != sub_size:  # the active set only shrinks
             sub, sub_size = problem.take(active), active.size
         trial = (states if active.size == states.size else states.take(active)).stepped(step, max_scale)
-        r_new, jac_new = _residuals(trial, sub, jacobian=True)
+        r_new, jac_new = _residuals(trial, sub, jacobian=not last)
         cost_new = np.einsum("sn,sn->s", r_new, r_new)
         better = cost_new < cost[active]
         small_step = np.max(np.abs(step) / typical, axis=1) < rtol
@@ -808,7 +809,8 @@ def _levenberg_marquardt(
         accepted, rejected = active[better], active[~better]
         states.put(accepted, trial.take(np.flatnonzero(better)))
         cost[accepted] = cost_new[better]
-        jtj[accepted], jtr[accepted] = _normal_equations(jac_new[better], r_new[better])
+        if not last:
+            jtj[accepted], jtr[accepted] = _normal_equations(jac_new[better], r_new[better])
         factor = np.maximum(1.0 / _DAMPING.shrink, 1.0 - (2.0 * np.minimum(gain[better], 1.0) - 1.0) ** 3)
         damping[accepted] = np.maximum(damping[accepted] * factor, _DAMPING.smallest)
         grow[accepted] = _DAMPING.grow
