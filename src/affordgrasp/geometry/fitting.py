@@ -1062,9 +1062,10 @@ def _em_fit(
             states, problem, iterations, opts.relative_tolerance, extent, damping
         )
         iters_total += iters
-        distance = _distances(states, points, kind)
+        distance = None  # the states moved
     if not scored:
         return _EMResult(states, cost, None, None, iters_total, damping)
+    distance = _distances(states, points, kind) if distance is None else distance  # kept if the EM stopped early
     _, sigma, outlier_share = _noise_model(distance, sigma, outlier_share, outlier_density, sigma_floor, opts)
     log_inlier = np.log1p(-outlier_share[:, None]) - 0.5 * (distance / sigma[:, None]) ** 2 - np.log(
         np.sqrt(2 * np.pi) * sigma[:, None]
