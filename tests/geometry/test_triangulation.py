@@ -13,6 +13,7 @@ from affordgrasp.errors import InputError, UnitsError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.geometry.triangulation import (
     CandidateOptions,
+    _unique_rows,
     circumcircle_diameters,
     grasp_candidates,
 )
@@ -109,7 +110,20 @@ def test_every_sample_is_kept_and_triangles_join_neighbours() -> None:
     corners = kept.points_m[kept.triangles]
     edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)
     assert np.median(edges) < 1.2 * spacing
-    assert len(np.unique(kept.triangles, axis=0)) == len(kept.triangles)  # no duplicates
+    # Each triangle once, its corners in ascending order.
+    assert len(np.unique(kept.triangles, axis=0)) == len(kept.triangles)
+    assert np.all(np.diff(kept.triangles, axis=1) > 0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(n=st.integers(3, 40), m=st.integers(1, 200), seed=st.integers(0, 2**32 - 1))
+def test_unique_rows_matches_a_sorted_row_wise_unique(n: int, m: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # Distinct corners per row, some rows repeated in another corner order.
+    rows = np.array([rng.choice(n, 3, replace=False) for _ in range(m)])
+    repeated = rng.permuted(rows[rng.integers(0, m, size=m // 2)], axis=1)
+    triangles = np.concatenate([rows, repeated])
+    np.testing.assert_array_equal(_unique_rows(triangles), np.unique(np.sort(triangles, axis=1), axis=0))
 
 
 def test_long_thin_boxes_keep_their_samples() -> None:

@@ -122,10 +122,7 @@ def find_regions(
     for name, value in (("within", within), ("groups", groups)):
         if value is not None and np.shape(value) != (len(points),):
             raise InputError(f"expected {name} with one entry per candidate ({len(points)}), got shape {np.shape(value)}")
-    radius = options.diameter_m / 2
-    # One neighbour search serves both the density count and the links between candidates.
-    pairs, lengths = candidates.close_pairs(max(radius, options.link_radius_m))
-    density = np.bincount(pairs[lengths <= radius].ravel(), minlength=len(points)) + 1
+    density = np.bincount(candidates.close_pairs(options.diameter_m / 2).ravel(), minlength=len(points)) + 1
     is_dense = density > options.min_points
     if within is not None:
         is_dense &= np.asarray(within, dtype=bool)
@@ -133,7 +130,8 @@ def find_regions(
     if dense.size == 0:
         return ()
 
-    linked = (lengths <= options.link_radius_m) & is_dense[pairs].all(axis=1)
+    pairs = candidates.close_pairs(options.link_radius_m)
+    linked = is_dense[pairs[:, 0]] & is_dense[pairs[:, 1]]
     if groups is not None:
         groups = np.asarray(groups)
         linked &= groups[pairs[:, 0]] == groups[pairs[:, 1]]
