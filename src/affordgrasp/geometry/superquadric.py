@@ -230,13 +230,18 @@ class Superquadric:
             normal, axis=1
         )
         d_rho, d_height = np.diff(grid.rho), np.diff(grid.height)
-        # sqrt of squares, not np.hypot: several times faster on this (points x rings) table.
-        steps = np.sqrt(np.square(support[:, None] * d_rho[None, :]) + np.square(a3 * d_height[None, :]))
-        arc = np.concatenate([np.zeros((steps.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
+        # The (points x rings) table of arc lengths is the cost here: built in place, as a
+        # square root of squares (np.hypot is several times slower on it).
+        arc = np.multiply.outer(support, d_rho)
+        np.square(arc, out=arc)
+        arc += np.square(a3 * d_height)
+        np.sqrt(arc, out=arc)
+        np.cumsum(arc, axis=1, out=arc)  # column j: arc length from the bottom pole to ring j + 1
         rows = np.arange(grid.ring_of.size)
-        level = np.floor(arc[rows, grid.ring_of] / spacing_m + 0.5)
-        below = np.floor(arc[rows, np.maximum(grid.ring_of - 1, 0)] / spacing_m + 0.5)
-        keep = (level > below) | (grid.ring_of == 0) | (grid.ring_of == grid.counts.size - 1)
+        ring = grid.ring_of
+        level = np.floor(arc[rows, np.maximum(ring - 1, 0)] * (ring > 0) / spacing_m + 0.5)
+        below = np.floor(arc[rows, np.maximum(ring - 2, 0)] * (ring > 1) / spacing_m + 0.5)
+        keep = (level > below) | (ring == 0) | (ring == grid.counts.size - 1)
         return self.cloud_from_obj(grid.points_obj[keep])
 
     def _rings(self, spacing_m: float, *, widest: bool) -> _Rings:
