@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
 from affordgrasp.io.preprocess import (
     PreprocessOptions,
     SupportPlane,
+    _ransac_draws,
     check_cloud,
     preprocess,
 )
@@ -78,6 +81,37 @@ def test_box_without_table_keeps_its_top_face(tilt_deg, roll_rad, seed):
     kept = _kept(scene.points_m, result.points_m)
     assert kept[scene.top_face].mean() >= 0.95
     assert kept[scene.label == OBJECT].mean() >= 0.95
+
+
+def test_plane_search_stops_once_the_table_is_certain():
+    scene = object_on_table(np.random.default_rng(3), density_per_m2=100_000.0, table_half_m=0.12)
+    tried = {}
+    for confidence in (0.999, 1 - 1e-12):
+        result = preprocess(scene.points_m, options=replace(KEEP_ALL, ransac_confidence=confidence),
+                            rng=np.random.default_rng(0))
+        assert np.degrees(np.arccos(min(1.0, result.support_plane.normal @ scene.normal))) < 1.0
+        assert abs(result.support_plane.offset_m - scene.offset_m) < 0.001
+        count = re.fullmatch(r".*\((\d+) of \d+ hypotheses\)", result.steps[2].detail)
+        tried[confidence] = int(count.group(1))
+    # The table holds most points: the first batch settles it; near-certainty takes a few more.
+    assert tried[0.999] == 64
+    assert 64 < tried[1 - 1e-12] < 1000
+
+
+def test_plane_search_without_a_plane_tries_every_hypothesis():
+    result = preprocess(_blob(np.random.default_rng(0), 2000), options=KEEP_ALL, rng=np.random.default_rng(0))
+    assert result.support_plane is None
+    # Every hypothesis but those from collinear triplets (no plane) is tried.
+    tried, drawn = re.fullmatch(r".*\((\d+) of (\d+) hypotheses\)", result.steps[2].detail).groups()
+    assert tried == drawn and 990 <= int(drawn) <= 1000
+
+
+def test_ransac_bound():
+    # log(1 - 0.999) / log(1 - 0.5^3): a plane with half the points, at 99.9 % confidence.
+    assert _ransac_draws(0.5, 0.999) == pytest.approx(51.73, abs=0.01)
+    assert _ransac_draws(0.2, 0.999) > _ransac_draws(0.5, 0.999) > _ransac_draws(0.5, 0.99)
+    assert _ransac_draws(1.0, 0.999) == 1.0
+    assert _ransac_draws(0.0, 0.999) == np.inf
 
 
 def test_plane_normal_points_towards_the_viewpoint_and_object():
@@ -333,6 +367,8 @@ def test_bad_companions_and_options():
         ({"min_viewpoint_side_fraction": 1.0}, r"expected min_viewpoint_side_fraction in \[0.0, 1.0\)"),
         ({"min_view_angle_deg": 90.0}, r"expected min_view_angle_deg in \[0.0, 90.0\)"),
         ({"ransac_iterations": 0}, "expected ransac_iterations as an integer >= 1, got 0"),
+        ({"ransac_confidence": 1.0}, r"expected ransac_confidence in \(0.0, 1.0\), got 1.0"),
+        ({"ransac_confidence": 0.0}, r"expected ransac_confidence in \(0.0, 1.0\), got 0.0"),
         ({"outlier_neighbours": 2.5}, "expected outlier_neighbours as an integer >= 1, got 2.5"),
         ({"max_points": 5}, r"expected max_points as None or an integer >= min_points \(10\), got 5"),
         ({"presample_points": 3}, r"expected presample_points as None or an integer >= min_points \(10\), got 3"),

@@ -16,11 +16,12 @@
    against the same range, so millimetres passed as metres raise
    :class:`~affordgrasp.errors.UnitsError`.
 3. ``support_plane`` — RANSAC plane fit, vectorised: every hypothesis is drawn at once from
-   ``rng`` and scored on a random subset of the points. A plane is a support only if it holds at
-   least ``min_plane_fraction`` of the points, is seen from the viewpoint at an angle of at least
-   ``min_view_angle_deg``, *and* most of the points off it (``min_viewpoint_side_fraction``) lie
-   on the viewpoint's side, as an object standing on a table does; a face of the object itself
-   has the rest of the object behind it. The best such plane is refined by least squares (SVD of
+   ``rng`` and scored, in batches until ``ransac_confidence`` is reached, on a random subset
+   of the points. A plane is a support only if it holds at least ``min_plane_fraction`` of the
+   points, is seen from the viewpoint at an angle of at least ``min_view_angle_deg``, *and* most
+   of the points off it (``min_viewpoint_side_fraction``) lie on the viewpoint's side, as an
+   object standing on a table does; a face of the object itself has the rest of the object
+   behind it. The best such plane is refined by least squares (SVD of
    its inliers) and must pass the same test again; its inliers and everything below it go.
 4. ``outliers`` — statistical outlier removal: a point goes if its mean distance to its
    ``outlier_neighbours`` nearest neighbours exceeds the cloud's mean of that distance by more
@@ -37,7 +38,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -81,7 +82,14 @@ class PreprocessOptions:
     plane_distance_m
         Metres: half-width of the band around a plane whose points are its inliers.
     ransac_iterations
-        Number of plane hypotheses (point triplets).
+        Most plane hypotheses (point triplets) drawn.
+    ransac_confidence
+        Hypotheses are scored in batches; the search stops once any plane holding at least the
+        share ``w`` of the points that the best support so far holds would have been drawn
+        (three of its points in one triplet) with this probability, i.e. after
+        ``log(1 - confidence) / log(1 - w^3)`` hypotheses (the standard RANSAC bound, Fischler
+        and Bolles 1981). A table filling half of the cloud needs 52 at 0.999; a cloud without
+        a support plane uses every hypothesis.
     ransac_score_points
         At most this many randomly chosen points score the hypotheses; the final inliers are
         taken from all points.
@@ -130,6 +138,7 @@ class PreprocessOptions:
     remove_plane: bool = True
     plane_distance_m: float = 0.005
     ransac_iterations: int = 1000
+    ransac_confidence: float = 0.999
     ransac_score_points: int = 10_000
     ransac_chunk_elements: int = 2**21
     min_plane_fraction: float = 0.2
@@ -157,6 +166,7 @@ class PreprocessOptions:
             )
         _check_range("extent_quantile", self.extent_quantile, 0.0, 0.5, upper_open=True)
         _check_range("min_plane_fraction", self.min_plane_fraction, 0.0, 1.0, lower_open=True)
+        _check_range("ransac_confidence", self.ransac_confidence, 0.0, 1.0, lower_open=True, upper_open=True)
         if self.min_plane_points < 3:
             raise InputError(f"expected min_plane_points >= 3, got {self.min_plane_points}")
         _check_range(
@@ -410,7 +420,8 @@ def preprocess(
     finite = np.all(np.isfinite(pts), axis=1)
     if not finite.any():
         raise DegenerateCloudError(f"expected finite points, got none among {n_in}")
-    pts, colors = _select(pts, colors, finite)
+    if not finite.all():
+        pts, colors = _select(pts, colors, finite)
     dropped = n_in - len(pts)
     detail = f"dropped {dropped} non-finite points" if dropped else "all finite"
     record("finite", n_in, len(pts), detail, "dropping non-finite points")
@@ -548,27 +559,61 @@ def _find_support_plane(
     offsets = -np.einsum("ij,ij->i", normals, anchors)
     scorers = points if n <= options.ransac_score_points else points[
         rng.choice(n, options.ransac_score_points, replace=False)]
-    supports, inliers, normals, offsets, reason = _test_supports(
-        scorers, normals, offsets, anchors, viewpoint, options)
-    if not supports.any():
-        return None, f"no support plane: {reason}"
+    batches: list[_PlaneTests] = []
+    best_share = 0.0
+    for first in range(0, len(normals), _RANSAC_BATCH):
+        part = slice(first, first + _RANSAC_BATCH)
+        batches.append(_test_supports(scorers, normals[part], offsets[part], anchors[part], viewpoint, options))
+        held = batches[-1].inliers[batches[-1].supports]
+        best_share = max(best_share, held.max(initial=0) / len(scorers))
+        if first + _RANSAC_BATCH >= _ransac_draws(best_share, options.ransac_confidence):
+            break
+    tests = _PlaneTests(*(np.concatenate(column) for column in zip(*batches, strict=True)))
+    tried = f"{len(tests.supports)} of {len(normals)} hypotheses"
+    if not tests.supports.any():
+        return None, f"no support plane: {_why_no_support(tests, len(scorers), options)} ({tried})"
 
-    best = int(np.argmax(np.where(supports, inliers, -1)))
-    members = points[np.abs(points @ normals[best] + offsets[best]) < band]
+    best = int(np.argmax(np.where(tests.supports, tests.inliers, -1)))
+    members = points[np.abs(points @ tests.normals[best] + tests.offsets[best]) < band]
     centroid = members.mean(axis=0)
     normal = np.linalg.svd(members - centroid, full_matrices=False)[2][-1]
     # The refined plane must pass the same test, on every point: a hypothesis through noisy
     # points can put an obliquely seen face on the wrong side of the viewpoint.
-    supports, inliers, normals, offsets, reason = _test_supports(
-        points, normal[None], np.array([-normal @ centroid]), centroid[None], viewpoint, options)
-    if not supports[0]:
+    refined = _test_supports(points, normal[None], np.array([-normal @ centroid]), centroid[None], viewpoint, options)
+    if not refined.supports[0]:
+        reason = _why_no_support(refined, n, options)
         return None, f"no support plane: the best candidate, refined by least squares, fails: {reason}"
-    plane = SupportPlane(normal=normals[0], offset_m=float(offsets[0]))
+    plane = SupportPlane(normal=refined.normals[0], offset_m=float(refined.offsets[0]))
     return plane, (
-        f"plane with {inliers[0] / n:.1%} of the points within {band * 1e3:g} mm: normal "
+        f"plane with {refined.inliers[0] / n:.1%} of the points within {band * 1e3:g} mm: normal "
         f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), "
-        f"offset {plane.offset_m:.3f} m"
+        f"offset {plane.offset_m:.3f} m ({tried})"
     )
+
+
+# Plane hypotheses scored between two checks of the RANSAC stopping bound.
+_RANSAC_BATCH = 64
+
+
+def _ransac_draws(share: float, confidence: float) -> float:
+    """Hypotheses after which a plane holding ``share`` of the points has been drawn (three of
+    its points at once) with probability ``confidence``; infinite for a share of 0."""
+    if share <= 0.0:
+        return np.inf
+    all_inliers = share**3
+    return 1.0 if all_inliers >= 1.0 else float(np.log1p(-confidence) / np.log1p(-all_inliers))
+
+
+class _PlaneTests(NamedTuple):
+    """Per plane (row): the verdict, its inlier count, the plane flipped so the viewpoint is on
+    its positive side (normal, offset), whether it is large enough and seen steeply enough."""
+
+    supports: NDArray[np.bool_]
+    inliers: NDArray[np.int64]
+    normals: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+    large: NDArray[np.bool_]
+    steep: NDArray[np.bool_]
 
 
 def _test_supports(
@@ -578,36 +623,34 @@ def _test_supports(
     anchors: NDArray[np.float64],
     viewpoint: NDArray[np.float64],
     options: PreprocessOptions,
-) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], str]:
+) -> _PlaneTests:
     """Which planes (one per row) could be the support, as seen from the viewpoint.
-
-    Returns the verdicts, inlier counts, the planes flipped so the viewpoint is on their positive
-    side, and why none passed (empty if one did). ``anchors`` are points on each plane.
-    """
+    ``anchors`` are points on each plane."""
     height = normals @ viewpoint + offsets
     sign = np.where(height < 0, -1.0, 1.0)
     normals, offsets = normals * sign[:, None], offsets * sign
     sight = np.linalg.norm(anchors - viewpoint, axis=1)
-    oblique = np.abs(height) < np.sin(np.radians(options.min_view_angle_deg)) * sight
+    steep = np.abs(height) >= np.sin(np.radians(options.min_view_angle_deg)) * sight
     inliers, above = _count_sides(
         points, normals, offsets, options.plane_distance_m, options.ransac_chunk_elements
     )
     # The three points that drew a plane always lie on it: a tiny cloud needs more than that.
     large = (inliers >= options.min_plane_fraction * len(points)) & (inliers >= options.min_plane_points)
     in_front = above > options.min_viewpoint_side_fraction * (len(points) - inliers)
-    supports = large & ~oblique & in_front
-    reason = ""
-    if not large.any():
-        reason = (f"the largest plane holds {inliers.max(initial=0) / len(points):.1%} of the points "
-                  f"(< {options.min_plane_fraction:.0%})")
-    elif not (large & ~oblique).any():
-        reason = (f"every plane holding >= {options.min_plane_fraction:.0%} of the points is seen at "
-                  f"less than {options.min_view_angle_deg:g} deg from the viewpoint")
-    elif not supports.any():
-        reason = (f"every plane holding >= {options.min_plane_fraction:.0%} of the points has at most "
-                  f"{options.min_viewpoint_side_fraction:.0%} of the others on the viewpoint's side "
-                  f"(a face of the object)")
-    return supports, inliers, normals, offsets, reason
+    return _PlaneTests(large & steep & in_front, inliers, normals, offsets, large, steep)
+
+
+def _why_no_support(tests: _PlaneTests, n_points: int, options: PreprocessOptions) -> str:
+    """Why none of the tested planes (over ``n_points`` points) is a support."""
+    if not tests.large.any():
+        return (f"the largest plane holds {tests.inliers.max(initial=0) / n_points:.1%} of the points "
+                f"(< {options.min_plane_fraction:.0%})")
+    if not (tests.large & tests.steep).any():
+        return (f"every plane holding >= {options.min_plane_fraction:.0%} of the points is seen at "
+                f"less than {options.min_view_angle_deg:g} deg from the viewpoint")
+    return (f"every plane holding >= {options.min_plane_fraction:.0%} of the points has at most "
+            f"{options.min_viewpoint_side_fraction:.0%} of the others on the viewpoint's side "
+            f"(a face of the object)")
 
 
 def _count_sides(
