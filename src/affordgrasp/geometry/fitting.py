@@ -513,24 +513,21 @@ _ETA, _OMEGA = (
         indexing="ij",
     )
 )
+# q_j = sign_j a_j exp(e1 * _LOG_BY_E1[:, j] + e2 * _LOG_BY_E2[:, j]): the eta and omega terms of
+# each coordinate's log, by the exponent they are raised to.
 _LOG_COS_ETA, _LOG_SIN_ETA = np.log(np.abs(np.cos(_ETA))), np.log(np.abs(np.sin(_ETA)) + 1e-300)
 _LOG_COS_OMEGA, _LOG_SIN_OMEGA = np.log(np.abs(np.cos(_OMEGA))), np.log(np.abs(np.sin(_OMEGA)))
+_LOG_BY_E1 = np.column_stack([_LOG_COS_ETA, _LOG_COS_ETA, _LOG_SIN_ETA])
+_LOG_BY_E2 = np.column_stack([_LOG_COS_OMEGA, _LOG_SIN_OMEGA, np.zeros(_ETA.size)])
 _SIGNS = np.column_stack([np.sign(np.cos(_ETA)) * np.sign(np.cos(_OMEGA)), np.sign(np.cos(_ETA)) * np.sign(np.sin(_OMEGA)), np.sign(np.sin(_ETA))])
 
 
 def _grid_points(states: _States) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(S, K, 3) object-frame points at the fixed parametric angles, and their derivatives
     with respect to ``e1`` and ``e2``."""
-    e1, e2 = states.exps[:, 0:1], states.exps[:, 1:2]
-    log_x = e1 * _LOG_COS_ETA + e2 * _LOG_COS_OMEGA
-    log_y = e1 * _LOG_COS_ETA + e2 * _LOG_SIN_OMEGA
-    log_z = e1 * _LOG_SIN_ETA
-    q = np.exp(np.stack([log_x, log_y, log_z], axis=-1)) * _SIGNS * states.scale[:, None, :]
-    dq_de1 = q * np.stack([np.broadcast_to(_LOG_COS_ETA, log_x.shape)] * 2 + [np.broadcast_to(_LOG_SIN_ETA, log_x.shape)], axis=-1)
-    dq_de2 = q * np.stack(
-        [np.broadcast_to(_LOG_COS_OMEGA, log_x.shape), np.broadcast_to(_LOG_SIN_OMEGA, log_x.shape), np.zeros(log_x.shape)], axis=-1
-    )
-    return q, dq_de1, dq_de2
+    e1, e2 = states.exps[:, 0, None, None], states.exps[:, 1, None, None]
+    q = np.exp(e1 * _LOG_BY_E1 + e2 * _LOG_BY_E2) * _SIGNS * states.scale[:, None, :]
+    return q, q * _LOG_BY_E1, q * _LOG_BY_E2
 
 
 def _residuals(
@@ -560,10 +557,11 @@ def _residuals(
     r, jac = _distance_rows(states, p, terms, kind, n_data, weight=weight, jacobian=jacobian)
     pieces, jac_pieces = [r], [jac]
     if problem.plane is not None:
-        contact, contact_jac = _support_gap(states, problem.plane)
+        contact, contact_jac = _support_gap(states, problem.plane, jacobian=jacobian)
         plane_weight = np.broadcast_to(np.asarray(problem.plane_weight, dtype=np.float64).reshape(-1), (states.size,))
         pieces.append((plane_weight * contact)[:, None])
-        jac_pieces.append((plane_weight[:, None] * contact_jac)[:, None, :])
+        if jacobian:
+            jac_pieces.append((plane_weight[:, None] * contact_jac)[:, None, :])
     if problem.seen is not None:
         unseen, unseen_jac = problem.seen.residuals(states, jacobian=jacobian)
         pieces.append(unseen)
@@ -616,7 +614,7 @@ def _distance_rows(
     norm = np.sqrt(np.einsum("...j,...j->...", p, p))  # |p|; np.linalg.norm costs more on small arrays
     r = norm * (1.0 - inv_sqrt_g)
     if kind == "algebraic":
-        volume = np.sqrt(np.prod(states.scale, axis=1))[:, None]
+        volume = np.sqrt(states.scale[:, 0:1] * states.scale[:, 1:2] * states.scale[:, 2:3])
         r[:, first] = volume * (g[:, first] - 1.0)
     elif kind == "euclidean":
         first_terms = LogTerms(*(getattr(terms, f.name)[:, first] for f in fields(LogTerms)))
@@ -729,37 +727,47 @@ def _euclidean_jacobian(
 
 
 def _support_gap(
-    states: _States, plane: tuple[NDArray[np.float64], float]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(S,) height of each model's lowest point above the plane, metres, and its (S, 11) Jacobian.
+    states: _States, plane: tuple[NDArray[np.float64], float], *, jacobian: bool
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """(S,) height of each model's lowest point above the plane, metres, and, optionally, its
+    (S, 11) Jacobian.
 
     The lowest point comes from the support function of the superellipsoid, the dual norm with
     exponents ``2 / (2 - e)``: ``h(v) = ((|a1 v1|^q2 + |a2 v2|^q2)^(q1/q2) + |a3 v3|^q1)^(1/q1)``,
     so the gap is ``n . t + offset - h(R^T n)``.
     """
     normal, offset = plane
-    v = np.einsum("sji,j->si", states.rot, normal)  # R^T n
+    v = normal @ states.rot  # R^T n, one row per state
     v_safe = np.where(np.abs(v) < 1e-12, 1e-12, v)
     log_x = np.log(states.scale * np.abs(v_safe))
     e = np.minimum(states.exps, _DUAL_EXPONENT_MAX)
-    q1, q2 = 2.0 / (2.0 - e[:, 0]), 2.0 / (2.0 - e[:, 1])
+    q = 2.0 / (2.0 - e)
+    q1, q2 = q[:, 0], q[:, 1]
     log_xy = np.logaddexp(q2 * log_x[:, 0], q2 * log_x[:, 1]) / q2
     log_h = np.logaddexp(q1 * log_xy, q1 * log_x[:, 2]) / q1
     h = np.exp(log_h)
-    share_xy = np.exp(q1 * log_xy - q1 * log_h)  # A: weight of the section term
-    share_x = np.exp(q2 * log_x[:, 0] - q2 * log_xy)  # B: weight of x within the section
-    dlogh_dlogx = np.column_stack([share_xy * share_x, share_xy * (1 - share_x), 1 - share_xy])
     gap = states.t @ normal + offset - h
-    jac = np.zeros((states.size, _N_PARAMS))
-    jac[:, 0:3] = -h[:, None] * dlogh_dlogx / states.scale
-    dlogh_dq1 = (share_xy * log_xy + (1 - share_xy) * log_x[:, 2] - log_h) / q1
-    dlogxy_dq2 = (share_x * log_x[:, 0] + (1 - share_x) * log_x[:, 1] - log_xy) / q2
-    jac[:, 3] = -h * dlogh_dq1 * 2.0 / (2.0 - e[:, 0]) ** 2 * (states.exps[:, 0] < _DUAL_EXPONENT_MAX)
-    jac[:, 4] = -h * share_xy * dlogxy_dq2 * 2.0 / (2.0 - e[:, 1]) ** 2 * (states.exps[:, 1] < _DUAL_EXPONENT_MAX)
-    jac[:, 5:8] = normal
+    if not jacobian:
+        return gap, None
+    share_xy = np.exp(q1 * (log_xy - log_h))  # A: weight of the section term
+    share_x = np.exp(q2 * (log_x[:, 0] - log_xy))  # B: weight of x within the section
+    jac = np.empty((states.size, _N_PARAMS))
+    # d log h / d log x: (A B, A (1 - B), 1 - A); the scale columns take -h times it over a.
+    dlogh_dlogx = jac[:, 0:3]
+    dlogh_dlogx[:, 0] = share_xy * share_x
+    dlogh_dlogx[:, 1] = share_xy - dlogh_dlogx[:, 0]
+    dlogh_dlogx[:, 2] = 1.0 - share_xy
     # v = R^T n moves as v x w under R <- R exp([w]x), so dh/dw = grad_v h x v.
     grad_v = h[:, None] * dlogh_dlogx / v_safe
-    jac[:, 8:11] = -_cross(grad_v, v)
+    jac[:, 8:11] = np.cross(v, grad_v)
+    jac[:, 0:3] *= -h[:, None] / states.scale
+    dlogh_dq1 = (share_xy * log_xy + (1 - share_xy) * log_x[:, 2] - log_h) / q1
+    dlogxy_dq2 = (share_x * log_x[:, 0] + (1 - share_x) * log_x[:, 1] - log_xy) / q2
+    # dq/de = 2 / (2 - e)^2 = q^2 / 2, zero where the exponent is clamped.
+    dq_de = 0.5 * q * q * (states.exps < _DUAL_EXPONENT_MAX)
+    jac[:, 3] = -h * dlogh_dq1 * dq_de[:, 0]
+    jac[:, 4] = -h * share_xy * dlogxy_dq2 * dq_de[:, 1]
+    jac[:, 5:8] = normal
     return gap, jac
 
 
