@@ -315,8 +315,9 @@ class EfficientNetLite0:
     call: about 0.07 s once torch is imported, which itself takes about 0.9 s. The batch norms
     are folded into the convolutions and activations are kept channels last, which cut one
     crop's forward pass on one core by a fifth (49.7 to 40.2 ms on a machine where the README's
-    latency figures were taken); symmetric 'same' paddings are done by the convolutions
-    themselves and the activations work in place (41.4 to 35.0 ms, on a slower machine); per image, batches of 2-4 are the fastest and batches of 16 the
+    latency figures were taken). Symmetric 'same' paddings are done by the convolutions
+    themselves and the activations work in place, which cut it again by a sixth (41.4 to 35.0
+    ms, on a slower machine). Per image, batches of 2-4 are the fastest and batches of 16 the
     slowest. Inputs are prepared with :func:`imagenet_input` and :class:`ImageNetInput`.
     """
 
