@@ -74,6 +74,44 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
     assert np.all(np.abs(jac[smooth] - numeric[smooth]).max(axis=0) / scale < 1e-5)
 
 
+@pytest.mark.parametrize("euclidean", [False, True])
+@given(seed=seeds)
+@settings(max_examples=10)
+def test_analytic_jacobian_of_data_rows_alone_matches_finite_differences(euclidean, seed):
+    # No free space, plane or visibility rows: how complete clouds are screened.
+    rng = np.random.default_rng(seed)
+    truth = random_superquadric(rng)
+    cloud = view_cloud(truth, rng, n_points=150, noise=0.02, outliers=0.1)
+    states = fitting._States(
+        scale=rng.uniform(0.02, 0.12, size=(3, 3)),
+        exps=rng.uniform(0.2, 1.9, size=(3, 2)),
+        t=truth.translation + rng.normal(scale=0.01, size=(3, 3)),
+        rot=Rotation.random(3, random_state=rng).as_matrix(),
+    )
+    problem = fitting._Problem(cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), np.empty((0, 3)), 0.0,
+                               euclidean)
+    _, jac = fitting._residuals(states, problem, jacobian=True)
+
+    def central_differences(h: float) -> np.ndarray:
+        numeric = np.empty_like(jac)
+        for k in range(11):
+            step = np.zeros((3, 11))
+            step[:, k] = h
+            plus, _ = fitting._residuals(states.stepped(step, 10.0), problem, jacobian=False)
+            minus, _ = fitting._residuals(states.stepped(-step, 10.0), problem, jacobian=False)
+            numeric[..., k] = (plus - minus) / (2 * h)
+        return numeric
+
+    numeric = central_differences(1e-7)
+    # Rows whose differences change with the step are too close to a kink (the centre, an
+    # axis plane) for differences to check them.
+    coarser = central_differences(1e-6)
+    scale = np.abs(numeric).max(axis=(0, 1)) + 1e-12
+    smooth = np.all(np.abs(numeric - coarser) / scale < 1e-6, axis=2)
+    assert smooth.mean() > 0.95
+    assert np.all(np.abs(jac[smooth] - numeric[smooth]).max(axis=0) / scale < 1e-5)
+
+
 # ---------------------------------------------------------------------------- recovery
 @given(seed=seeds)
 @settings(max_examples=15)

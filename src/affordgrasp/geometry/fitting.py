@@ -609,10 +609,16 @@ def _distance_rows(
     scale = states.scale[:, None, :]
     e1, e2 = states.exps[:, None, 0], states.exps[:, None, 1]
     first = slice(0, n_first)
+    radial = slice(0 if kind == "radial" else n_first, None)
+    # Complete clouds screen eq. 3.3 alone: nothing radial to measure then.
+    any_radial = kind == "radial" or n_first < p.shape[1]
     g = np.exp(e1 * terms.log_f)  # G = F^e1
-    inv_sqrt_g = 1.0 / np.sqrt(g)
-    norm = np.sqrt(np.einsum("...j,...j->...", p, p))  # |p|; np.linalg.norm costs more on small arrays
-    r = norm * (1.0 - inv_sqrt_g)
+    inv_sqrt_g = 1.0 / np.sqrt(g) if any_radial or kind == "euclidean" else None
+    if any_radial:
+        norm = np.sqrt(np.einsum("...j,...j->...", p, p))  # |p|; np.linalg.norm costs more on small arrays
+        r = norm * (1.0 - inv_sqrt_g)
+    else:
+        r = np.empty(g.shape)
     if kind == "algebraic":
         volume = np.sqrt(states.scale[:, 0:1] * states.scale[:, 1:2] * states.scale[:, 2:3])
         r[:, first] = volume * (g[:, first] - 1.0)
@@ -631,17 +637,18 @@ def _distance_rows(
     # Rows measured by eq. 3.3 or radially are functions of log G (and |p|); Euclidean rows
     # get their own derivatives below.
     by_log_g = slice(n_first, None) if kind == "euclidean" else slice(None)
-    outer = 0.5 * norm[:, by_log_g] * inv_sqrt_g[:, by_log_g]  # dr / d log G of the radial distance
+    # dr / d log G: of the radial distance, then of eq. 3.3's rows.
+    outer = 0.5 * norm[:, by_log_g] * inv_sqrt_g[:, by_log_g] if any_radial else np.empty(g[:, by_log_g].shape)
     if kind == "algebraic":
         outer[:, first] = volume * g[:, first]
     dr_dp[:, by_log_g] = outer[..., None] * dlogg_dl[:, by_log_g] / terms.p_safe[:, by_log_g]
     jac[:, by_log_g, 0:3] = -outer[..., None] * dlogg_dl[:, by_log_g] / scale
     jac[:, by_log_g, 3] = outer * dlogg_de1[:, by_log_g]
     jac[:, by_log_g, 4] = outer * dlogg_de2[:, by_log_g]
-    # The radial distance's |p| moves with the point too; the rotation columns below cancel
-    # that part, as they should (rotations about the centre keep |p|).
-    radial = slice(0 if kind == "radial" else n_first, None)
-    dr_dp[:, radial] += ((1.0 - inv_sqrt_g[:, radial]) / np.maximum(norm[:, radial], 1e-300))[..., None] * p[:, radial]
+    if any_radial:
+        # The radial distance's |p| moves with the point too; the rotation columns below
+        # cancel that part, as they should (rotations about the centre keep |p|).
+        dr_dp[:, radial] += ((1.0 - inv_sqrt_g[:, radial]) / np.maximum(norm[:, radial], 1e-300))[..., None] * p[:, radial]
     if kind == "algebraic":
         jac[:, first, 0:3] += 0.5 * r[:, first, None] / scale  # the sqrt(a1 a2 a3) factor
     elif kind == "euclidean":
