@@ -766,7 +766,7 @@ def _support_gap(
     dlogh_dlogx[:, 2] = 1.0 - share_xy
     # v = R^T n moves as v x w under R <- R exp([w]x), so dh/dw = grad_v h x v.
     grad_v = h[:, None] * dlogh_dlogx / v_safe
-    jac[:, 8:11] = np.cross(v, grad_v)
+    jac[:, 8:11] = _cross(v, grad_v)
     jac[:, 0:3] *= -h[:, None] / states.scale
     dlogh_dq1 = (share_xy * log_xy + (1 - share_xy) * log_x[:, 2] - log_h) / q1
     dlogxy_dq2 = (share_x * log_x[:, 0] + (1 - share_x) * log_x[:, 1] - log_xy) / q2
