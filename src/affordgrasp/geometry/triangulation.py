@@ -42,11 +42,11 @@ __all__ = ["CandidateOptions", "GraspCandidates", "grasp_candidates", "circumcir
 
 logger = logging.getLogger(__name__)
 
-# Qhull joggles the chart coordinates (by its default, about 1e-11 of their extent) instead of merging the
-# facets of co-circular points, which the model's ring samples are full of: the same
-# triangulation quality for these points, a quarter faster. Joggling adds slivers along
-# straight stretches of a chart's hull; the diameter threshold removes them. Qhull's joggle
-# is seeded, so the output is reproducible.
+# Qhull joggles the chart coordinates (by its default, about 1e-11 of their extent) instead
+# of merging the facets of co-circular points, which the model's ring samples are full of:
+# the same candidates, a quarter faster. Joggling adds slivers along straight stretches of a
+# chart's hull; the diameter threshold removes them. Qhull's joggle is seeded, so the output
+# is reproducible.
 _QHULL_CHART = "QJ"
 
 
