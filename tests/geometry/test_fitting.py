@@ -28,10 +28,8 @@ def _iou(a: Superquadric, b: Superquadric, seed: int = 0) -> float:
 
 
 # ---------------------------------------------------------------------------- Jacobian
-@pytest.mark.parametrize("euclidean", [False, True])
-@given(seed=seeds)
-@settings(max_examples=10)
-def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
+def _jacobian_case(seed: int):
+    """A noisy cloud with outliers, and three random states about its object, from ``seed``."""
     rng = np.random.default_rng(seed)
     truth = random_superquadric(rng)
     cloud = view_cloud(truth, rng, n_points=150, noise=0.02, outliers=0.1)
@@ -41,6 +39,38 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
         t=truth.translation + rng.normal(scale=0.01, size=(3, 3)),
         rot=Rotation.random(3, random_state=rng).as_matrix(),
     )
+    return rng, truth, cloud, states
+
+
+def _central_differences(states, problem, h: float) -> np.ndarray:
+    """(S, rows, 11) central differences of the residuals in every parameter direction."""
+    columns = []
+    for k in range(11):
+        step = np.zeros((states.size, 11))
+        step[:, k] = h
+        plus, _ = fitting._residuals(states.stepped(step, 10.0), problem, jacobian=False)
+        minus, _ = fitting._residuals(states.stepped(-step, 10.0), problem, jacobian=False)
+        columns.append((plus - minus) / (2 * h))
+    return np.stack(columns, axis=-1)
+
+
+def _assert_matches_differences(jac, states, problem, smooth) -> None:
+    """The analytic Jacobian equals central differences on the rows marked ``smooth``, save
+    those whose differences change with the step (too near a kink, such as the centre or an
+    axis plane, for differences to check them)."""
+    numeric = _central_differences(states, problem, 1e-7)
+    scale = np.abs(numeric[smooth]).max(axis=0) + 1e-12
+    steady = np.all(np.abs(numeric - _central_differences(states, problem, 1e-6)) / scale < 1e-6, axis=2)
+    checked = smooth & steady
+    assert checked.sum() > 0.95 * smooth.sum()
+    assert np.all(np.abs(jac[checked] - numeric[checked]).max(axis=0) / scale < 1e-5)
+
+
+@pytest.mark.parametrize("euclidean", [False, True])
+@given(seed=seeds)
+@settings(max_examples=10)
+def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
+    rng, truth, cloud, states = _jacobian_case(seed)
     # Free-space points straddling the surfaces, so some constraints are active.
     free = truth.translation + rng.normal(scale=0.05, size=(60, 3))
     plane = (np.array([0.2, -0.3, 0.93]) / np.linalg.norm([0.2, -0.3, 0.93]), -0.1)
@@ -52,14 +82,6 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
         cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), free, 0.7, euclidean, plane, 3.0, seen
     )
     _, jac = fitting._residuals(states, problem, jacobian=True)
-    h = 1e-7
-    numeric = np.empty_like(jac)
-    for k in range(11):
-        step = np.zeros((3, 11))
-        step[:, k] = h
-        plus, _ = fitting._residuals(states.stepped(step, 10.0), problem, jacobian=False)
-        minus, _ = fitting._residuals(states.stepped(-step, 10.0), problem, jacobian=False)
-        numeric[..., k] = (plus - minus) / (2 * h)
     # Free-space residuals switch on and off at F = 1: skip the few that straddle it.
     g_plus = fitting._residuals(states, fitting._Problem(free, np.ones(60), np.empty((0, 3)), 0, True), jacobian=False)[0]
     smooth = np.ones(jac.shape[:2], dtype=bool)
@@ -70,8 +92,7 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
     two_nearest = cKDTree(observed).query(samples.reshape(-1, 3), k=2)[0].reshape(3, -1, 2)
     clear = (two_nearest[..., 1] - two_nearest[..., 0] > 1e-4) & (np.abs(two_nearest[..., 0] - 0.002) > 1e-4)
     smooth[:, n_data + n_free + 1 :] = clear
-    scale = np.abs(numeric[smooth]).max(axis=0) + 1e-12
-    assert np.all(np.abs(jac[smooth] - numeric[smooth]).max(axis=0) / scale < 1e-5)
+    _assert_matches_differences(jac, states, problem, smooth)
 
 
 @pytest.mark.parametrize("euclidean", [False, True])
@@ -79,37 +100,11 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
 @settings(max_examples=10)
 def test_analytic_jacobian_of_data_rows_alone_matches_finite_differences(euclidean, seed):
     # No free space, plane or visibility rows: how complete clouds are screened.
-    rng = np.random.default_rng(seed)
-    truth = random_superquadric(rng)
-    cloud = view_cloud(truth, rng, n_points=150, noise=0.02, outliers=0.1)
-    states = fitting._States(
-        scale=rng.uniform(0.02, 0.12, size=(3, 3)),
-        exps=rng.uniform(0.2, 1.9, size=(3, 2)),
-        t=truth.translation + rng.normal(scale=0.01, size=(3, 3)),
-        rot=Rotation.random(3, random_state=rng).as_matrix(),
-    )
+    rng, _, cloud, states = _jacobian_case(seed)
     problem = fitting._Problem(cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), np.empty((0, 3)), 0.0,
                                euclidean)
     _, jac = fitting._residuals(states, problem, jacobian=True)
-
-    def central_differences(h: float) -> np.ndarray:
-        numeric = np.empty_like(jac)
-        for k in range(11):
-            step = np.zeros((3, 11))
-            step[:, k] = h
-            plus, _ = fitting._residuals(states.stepped(step, 10.0), problem, jacobian=False)
-            minus, _ = fitting._residuals(states.stepped(-step, 10.0), problem, jacobian=False)
-            numeric[..., k] = (plus - minus) / (2 * h)
-        return numeric
-
-    numeric = central_differences(1e-7)
-    # Rows whose differences change with the step are too close to a kink (the centre, an
-    # axis plane) for differences to check them.
-    coarser = central_differences(1e-6)
-    scale = np.abs(numeric).max(axis=(0, 1)) + 1e-12
-    smooth = np.all(np.abs(numeric - coarser) / scale < 1e-6, axis=2)
-    assert smooth.mean() > 0.95
-    assert np.all(np.abs(jac[smooth] - numeric[smooth]).max(axis=0) / scale < 1e-5)
+    _assert_matches_differences(jac, states, problem, np.ones(jac.shape[:2], dtype=bool))
 
 
 # ---------------------------------------------------------------------------- recovery
