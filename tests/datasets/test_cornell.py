@@ -1,15 +1,12 @@
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from affordgrasp.datasets.cornell import (
-    GraspRectangle,
+    LabelledRectangle,
     image_wise_folds,
     index_to_row_col,
     inspect_cornell,
@@ -37,11 +34,6 @@ def test_round_trip_rectangles_objects_and_image(tree) -> None:
         assert [r.vertices_px for r in sample.negatives] == [r.vertices_px for r in w.negatives]
         assert (sample.object_id, sample.object_label) == (w.object_id, w.object_label)
         np.testing.assert_array_equal(sample.load_rgb(), w.rgb)
-        for got, want in zip(sample.positives + sample.negatives, w.positives + w.negatives):
-            assert got.center_px == pytest.approx(want.center_px, abs=2e-3)
-            assert got.width_px == pytest.approx(want.width_px, abs=5e-3)
-            assert got.height_px == pytest.approx(want.height_px, abs=5e-3)
-            assert got.angle_rad == pytest.approx(want.angle_rad, abs=1e-3)
 
 
 def test_cloud_round_trip_in_metres_with_pixel_index(tree) -> None:
@@ -65,23 +57,9 @@ def test_index_to_row_col_matches_the_readme_formula() -> None:
         index_to_row_col(np.array([307200]))
 
 
-@given(cx=st.floats(0, 640), cy=st.floats(0, 480), angle=st.floats(-1.5, 1.5),
-       width=st.floats(1, 200), height=st.floats(1, 100))
-def test_rectangle_geometry_inverts_its_construction(cx, cy, angle, width, height) -> None:
-    written = cornell_rectangle((cx, cy), angle, width, height)
-    rect = GraspRectangle(written.vertices_px)
-    assert rect.center_px == pytest.approx((cx, cy), abs=2e-3)
-    assert rect.width_px == pytest.approx(width, abs=3e-3)
-    assert rect.height_px == pytest.approx(height, abs=3e-3)
-    # Angles are modulo pi; compare on the circle of doubled angles.
-    diff = (rect.angle_rad - angle + math.pi / 2) % math.pi - math.pi / 2
-    assert abs(diff) < 1e-3 * (1 + 10 / width)
-    assert -math.pi / 2 <= rect.angle_rad < math.pi / 2
-
-
 def test_rectangle_rejects_non_finite_vertices() -> None:
     with pytest.raises(InputError, match="4 finite"):
-        GraspRectangle(((0.0, 0.0), (1.0, 0.0), (1.0, float("nan")), (0.0, 1.0)))
+        LabelledRectangle(((0.0, 0.0), (1.0, 0.0), (1.0, float("nan")), (0.0, 1.0)))
 
 
 def test_damaged_rectangle_files(tmp_path: Path) -> None:

@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.datasets._render import CameraIntrinsics
-from affordgrasp.datasets.cornell import GraspRectangle as CornellRectangle
 from affordgrasp.errors import DegenerateCloudError, FitError, InputError
 from affordgrasp.evaluation.cornell_metric import (
     GraspRectangle,
@@ -85,15 +84,27 @@ def test_corners_round_trip(rect: GraspRectangle) -> None:
 
 
 def test_from_corners_reads_the_data_set_convention() -> None:
-    # the data set's writer and reader, on a rectangle that closes at -40 degrees
+    # As the data set draws a rectangle that closes at -40 degrees (three decimals per vertex).
     written = cornell_rectangle((300.0, 200.0), math.radians(-40), 50.0, 20.0)
-    ours = GraspRectangle.from_corners(written.vertices_px)
-    theirs = CornellRectangle(written.vertices_px)
-    np.testing.assert_allclose(ours.centre_px, theirs.center_px)
-    assert ours.width_px == pytest.approx(theirs.width_px) == pytest.approx(50.0, abs=1e-2)
-    assert ours.height_px == pytest.approx(theirs.height_px) == pytest.approx(20.0, abs=1e-2)
-    assert ours.angle_rad == pytest.approx(theirs.angle_rad) == pytest.approx(math.radians(-40), abs=1e-4)
-    np.testing.assert_allclose(ours.corners(), written.vertices_px, atol=1e-3)
+    rect = GraspRectangle.from_corners(written.vertices_px)
+    np.testing.assert_allclose(rect.centre_px, (300.0, 200.0), atol=1e-3)
+    assert rect.width_px == pytest.approx(50.0, abs=1e-2)
+    assert rect.height_px == pytest.approx(20.0, abs=1e-2)
+    assert rect.angle_rad == pytest.approx(math.radians(-40), abs=1e-4)
+    np.testing.assert_allclose(rect.corners(), written.vertices_px, atol=1e-3)
+
+
+@given(cx=st.floats(0, 640), cy=st.floats(0, 480), angle=st.floats(-1.5, 1.5),
+       width=st.floats(1, 200), height=st.floats(1, 100))
+def test_from_corners_inverts_the_data_set_drawing(cx, cy, angle, width, height) -> None:
+    written = cornell_rectangle((cx, cy), angle, width, height)
+    rect = GraspRectangle.from_corners(written.vertices_px)
+    np.testing.assert_allclose(rect.centre_px, (cx, cy), atol=2e-3)
+    assert rect.width_px == pytest.approx(width, abs=3e-3)
+    assert rect.height_px == pytest.approx(height, abs=3e-3)
+    # The vertices are rounded to 1e-3 px, which turns a short opening edge the most.
+    assert angle_difference_rad(rect.angle_rad, angle) < 1e-3 * (1 + 10 / width)
+    assert -math.pi / 2 < rect.angle_rad <= math.pi / 2
 
 
 def test_opposite_closing_directions_are_the_same_rectangle() -> None:

@@ -14,11 +14,11 @@ into folders ``01`` ... ``10``; other copies use other folders)::
 
 Rectangle convention (the data set's readme): the first two vertices define the line of
 the gripper plate, and vertices go counter-clockwise. So edge v0->v1 lies along a plate
-and edge v1->v2 is the distance between the plates. :class:`GraspRectangle` names them:
-``width_px`` = |v1 - v2|, the gripper opening; ``height_px`` = |v0 - v1|, the plate length;
-``angle_rad`` = direction of v1->v2, the direction in which the gripper closes, in image
-axes (x right, y down, so a positive angle turns clockwise on screen), wrapped to
-[-pi/2, pi/2). A rectangle with a NaN vertex (the data set has some) is dropped whole.
+and edge v1->v2 is the distance between the plates. A :class:`LabelledRectangle` keeps the
+four vertices as the file gives them; the metric's rectangle
+(:meth:`affordgrasp.evaluation.cornell_metric.GraspRectangle.from_corners`) reads them as a
+centre, the opening |v1 - v2|, the plate length |v0 - v1| and the closing direction v1->v2.
+A rectangle with a NaN vertex (the data set has some) is dropped whole.
 
 The layout of ``z.txt`` is read as whitespace-separated ``<image> <object id>
 [<description ...>]`` per line, where ``<image>`` is the image number (``0100``,
@@ -49,7 +49,7 @@ __all__ = [
     "IMAGE_SHAPE_PX",
     "CornellDataset",
     "CornellSample",
-    "GraspRectangle",
+    "LabelledRectangle",
     "image_wise_folds",
     "index_to_row_col",
     "inspect_cornell",
@@ -72,13 +72,15 @@ _VERTICES_PER_RECTANGLE = 4
 
 
 @dataclass(frozen=True)
-class GraspRectangle:
-    """One labelled grasp rectangle in image pixels.
+class LabelledRectangle:
+    """One labelled grasp rectangle as the file gives it.
 
     Attributes
     ----------
     vertices_px : tuple of four (x, y)
-        The vertices in file order (x = column, y = row, pixels).
+        The vertices in file order (x = column, y = row, pixels); see the module docstring
+        for what they mean, and ``GraspRectangle.from_corners`` of
+        :mod:`affordgrasp.evaluation.cornell_metric` for the rectangle they draw.
     """
 
     vertices_px: tuple[tuple[float, float], ...]
@@ -87,31 +89,6 @@ class GraspRectangle:
         if len(self.vertices_px) != _VERTICES_PER_RECTANGLE or any(
                 len(v) != 2 or not all(math.isfinite(c) for c in v) for v in self.vertices_px):
             raise InputError(f"expected 4 finite (x, y) vertices, got {self.vertices_px!r}")
-
-    @property
-    def center_px(self) -> tuple[float, float]:
-        """(x, y) mean of the four vertices."""
-        xs, ys = zip(*self.vertices_px)
-        return (sum(xs) / 4.0, sum(ys) / 4.0)
-
-    @property
-    def width_px(self) -> float:
-        """Gripper opening: length of edge v1->v2 (pixels)."""
-        (x1, y1), (x2, y2) = self.vertices_px[1], self.vertices_px[2]
-        return math.hypot(x2 - x1, y2 - y1)
-
-    @property
-    def height_px(self) -> float:
-        """Gripper plate length: length of edge v0->v1 (pixels)."""
-        (x0, y0), (x1, y1) = self.vertices_px[0], self.vertices_px[1]
-        return math.hypot(x1 - x0, y1 - y0)
-
-    @property
-    def angle_rad(self) -> float:
-        """Closing direction (edge v1->v2) in image axes, in [-pi/2, pi/2)."""
-        (x1, y1), (x2, y2) = self.vertices_px[1], self.vertices_px[2]
-        angle = math.atan2(y2 - y1, x2 - x1)
-        return (angle + math.pi / 2) % math.pi - math.pi / 2
 
 
 @dataclass(frozen=True)
@@ -126,7 +103,7 @@ class CornellSample:
         ``pcdNNNNr.png``.
     cloud_path : Path or None
         ``pcdNNNN.txt`` if present with a valid header.
-    positives, negatives : tuple of GraspRectangle
+    positives, negatives : tuple of LabelledRectangle
         From ``cpos`` / ``cneg`` (rectangles with NaN vertices dropped).
     object_id : int or None
         From ``z.txt``, None if it does not list the image.
@@ -137,8 +114,8 @@ class CornellSample:
     number: int
     image_path: Path
     cloud_path: Path | None
-    positives: tuple[GraspRectangle, ...]
-    negatives: tuple[GraspRectangle, ...]
+    positives: tuple[LabelledRectangle, ...]
+    negatives: tuple[LabelledRectangle, ...]
     object_id: int | None
     object_label: str | None
 
@@ -177,12 +154,12 @@ def index_to_row_col(index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows, cols
 
 
-def read_rectangles(path: Path) -> tuple[tuple[GraspRectangle, ...], int, tuple[str, ...]]:
+def read_rectangles(path: Path) -> tuple[tuple[LabelledRectangle, ...], int, tuple[str, ...]]:
     """Parse a ``cpos`` / ``cneg`` file.
 
     Returns
     -------
-    rectangles : tuple of GraspRectangle
+    rectangles : tuple of LabelledRectangle
         The complete, finite rectangles in file order.
     n_nan : int
         Rectangles dropped because a vertex was NaN.
@@ -201,7 +178,7 @@ def read_rectangles(path: Path) -> tuple[tuple[GraspRectangle, ...], int, tuple[
         problems.append(f"expected a multiple of 4 vertex lines, got {len(numbered)}; "
                         f"the last {remainder} line(s) were ignored")
         numbered = numbered[: len(numbered) - remainder]
-    rectangles: list[GraspRectangle] = []
+    rectangles: list[LabelledRectangle] = []
     n_nan = 0
     for start in range(0, len(numbered), _VERTICES_PER_RECTANGLE):
         vertices: list[tuple[float, float]] = []
@@ -221,7 +198,7 @@ def read_rectangles(path: Path) -> tuple[tuple[GraspRectangle, ...], int, tuple[
         if not all(math.isfinite(c) for v in vertices for c in v):
             problems.append(f"line {numbered[start][0]}: expected finite vertices, got {vertices}")
             continue
-        rectangles.append(GraspRectangle(tuple(vertices)))
+        rectangles.append(LabelledRectangle(tuple(vertices)))
     return tuple(rectangles), n_nan, tuple(problems)
 
 
@@ -340,7 +317,7 @@ def read_cornell(path: Path, *, verify_images: bool = False) -> CornellDataset:
             if why is not None:
                 skipped.append(Skipped(str(cloud), why))
                 cloud = None
-        rectangles: dict[str, tuple[GraspRectangle, ...]] = {}
+        rectangles: dict[str, tuple[LabelledRectangle, ...]] = {}
         for kind in ("cpos.txt", "cneg.txt"):
             rect_path = kinds.get(kind)
             if rect_path is None:

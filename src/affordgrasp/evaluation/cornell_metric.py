@@ -163,7 +163,7 @@ class GraspRectangle:
     @classmethod
     def from_corners(cls, corners_px: ArrayLike) -> GraspRectangle:
         """From four (x, y) vertices in the data set's order (a row of ``cpos.txt`` /
-        ``cneg.txt``, or :attr:`affordgrasp.datasets.cornell.GraspRectangle.vertices_px`).
+        ``cneg.txt``, or :attr:`affordgrasp.datasets.cornell.LabelledRectangle.vertices_px`).
 
         The centre is the vertices' mean; a labelled quadrilateral that is not quite a
         rectangle is read by its edges v0->v1 and v1->v2.

@@ -44,8 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from affordgrasp.datasets.cornell import CornellDataset, CornellSample
-from affordgrasp.datasets.cornell import GraspRectangle as LabelledRectangle
+from affordgrasp.datasets.cornell import CornellDataset, CornellSample, LabelledRectangle
 from affordgrasp.errors import AffordGraspError, DegenerateCloudError, InputError
 from affordgrasp.evaluation.cornell_metric import (
     DEFAULT_OPTIONS,
