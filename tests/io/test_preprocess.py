@@ -106,6 +106,15 @@ def test_plane_search_without_a_plane_tries_every_hypothesis():
     assert tried == drawn and 990 <= int(drawn) <= 1000
 
 
+def test_collinear_cloud_has_no_plane_and_is_refused():
+    line = np.outer(np.linspace(0.0, 0.12, 100), [1.0, 0.0, 0.0]) + [0.0, 0.0, 0.7]
+    with pytest.raises(DegenerateCloudError, match="points are collinear"):
+        preprocess(line, rng=np.random.default_rng(0))
+    kept = preprocess(line, options=replace(KEEP_ALL, require_volume=False), rng=np.random.default_rng(0))
+    assert kept.support_plane is None
+    assert kept.steps[2].detail == "no support plane: all 1000 point triplets drawn are collinear"
+
+
 def test_ransac_bound():
     # log(1 - 0.999) / log(1 - 0.5^3): a plane with half the points, at 99.9 % confidence.
     assert _ransac_draws(0.5, 0.999) == pytest.approx(51.73, abs=0.01)

@@ -555,6 +555,8 @@ def _find_support_plane(
     normals = np.cross(points[triplets[:, 1]] - anchors, points[triplets[:, 2]] - anchors)
     lengths = np.linalg.norm(normals, axis=1)
     usable = lengths > 0
+    if not usable.any():
+        return None, f"no support plane: all {len(triplets)} point triplets drawn are collinear"
     normals, anchors = normals[usable] / lengths[usable, None], anchors[usable]
     offsets = -np.einsum("ij,ij->i", normals, anchors)
     scorers = points if n <= options.ransac_score_points else points[
