@@ -17,8 +17,9 @@ the gripper plate, and vertices go counter-clockwise. So edge v0->v1 lies along 
 and edge v1->v2 is the distance between the plates. A :class:`LabelledRectangle` keeps the
 four vertices as the file gives them; the metric's rectangle
 (:meth:`affordgrasp.evaluation.cornell_metric.GraspRectangle.from_corners`) reads them as a
-centre, the opening |v1 - v2|, the plate length |v0 - v1| and the closing direction v1->v2.
-A rectangle with a NaN vertex (the data set has some) is dropped whole.
+centre, the opening |v1 - v2|, the plate length |v0 - v1| and the closing direction v1->v2
+(image axes: x right, y down, so a positive angle turns clockwise on screen). A rectangle
+with a NaN vertex (the data set has some) is dropped whole.
 
 The layout of ``z.txt`` is read as whitespace-separated ``<image> <object id>
 [<description ...>]`` per line, where ``<image>`` is the image number (``0100``,
