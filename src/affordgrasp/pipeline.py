@@ -491,10 +491,18 @@ class Pipeline:
         # Checks the heads against the schema and the backbone.
         self.perceiver = AttributePerceiver(kb.schema, model=model, backbone=backbone, options=options.perception)
         self.kb = kb
-        self.model = model
-        self.backbone = backbone
         self.hand = hand if isinstance(hand, HandProfile) else load_hand(hand)
         self.options = options
+
+    @property
+    def model(self) -> AttributeModel | None:
+        """The attribute heads the perceiver uses, if any."""
+        return self.perceiver.model
+
+    @property
+    def backbone(self) -> Backbone:
+        """The backbone the perceiver looks at images with."""
+        return self.perceiver.backbone
 
     def predict(self, points: ArrayLike, *, colors_rgb: ArrayLike | None = None, image: NDArray[np.uint8] | None = None,
                 scene: NDArray[np.uint8] | None = None, room: str | None = None, viewpoint: ArrayLike | None = None,

@@ -127,6 +127,16 @@ def test_pipeline_rejects_bad_input():
         pipeline.predict(np.random.default_rng(0).normal(size=(500, 3)) * 0.03 + [0, 0, 0.6], room="garage")
 
 
+def test_the_pipeline_reports_the_perceivers_heads_and_backbone():
+    from affordgrasp.perception.backbone import EfficientNetLite0
+
+    default = Pipeline(builtin_knowledge_base())
+    assert isinstance(default.backbone, EfficientNetLite0) and default.model is None
+    assert default.backbone is default.perceiver.backbone
+    given = EfficientNetLite0(batch_size=2)
+    assert Pipeline(builtin_knowledge_base(), backbone=given).backbone is given
+
+
 def test_reconsidering_a_result_in_another_room_equals_predicting_there(cup):
     points, plane = cup
     pipeline = Pipeline(builtin_knowledge_base())
