@@ -82,21 +82,23 @@ class CountingBackbone:
 # --- EfficientNet-Lite0 --------------------------------------------------------------------
 
 
-def test_torch_loads_on_the_first_call_and_threads_change_only_when_asked() -> None:
+def test_the_runtime_loads_on_the_first_call_and_threads_are_the_backbones_own() -> None:
     code = ("import sys\n"
             "import numpy as np\n"
             "from affordgrasp.perception.backbone import Backbone, EfficientNetLite0\n"
             "b = EfficientNetLite0(batch_size=2, num_threads=1)\n"
             "assert isinstance(b, Backbone) and b.feature_dim == 1280 and b.has_imagenet_head\n"
             "print(b.name)\n"
-            "assert 'torch' not in sys.modules, 'torch imported before the first call'\n"
+            "for module in ('torch', 'onnx', 'onnxruntime'):\n"
+            "    assert module not in sys.modules, f'{module} imported before the first call'\n"
             "import torch\n"
             "torch.set_num_threads(2)\n"
             "image = np.zeros((20, 30, 3), np.uint8)\n"
-            "EfficientNetLite0()([image])\n"
-            "assert torch.get_num_threads() == 2, 'threads changed unasked'\n"
-            "b([image])\n"
-            "assert torch.get_num_threads() == 1, 'num_threads ignored'\n")
+            "default = EfficientNetLite0()\n"
+            "default([image]); b([image])\n"
+            "assert torch.get_num_threads() == 2, 'torch threads changed'\n"
+            "assert b._session.get_session_options().intra_op_num_threads == 1, 'num_threads ignored'\n"
+            "assert default._session.get_session_options().intra_op_num_threads == 0, 'threads set unasked'\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "efficientnet-lite0-57934424/pad196in224"
@@ -144,7 +146,8 @@ def test_features_and_probabilities_match_the_library_forward(lite0_out: Backbon
     with torch.inference_mode():
         logits = reference(x)
         features = reference.extract_features(x).mean((2, 3))
-    # Equal up to float32 rounding: ours folds the batch norms into the convolutions.
+    # Equal up to float32 rounding: ours folds the batch norms into the convolutions and runs
+    # in another runtime.
     np.testing.assert_allclose(lite0_out.features, features.numpy(), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(lite0_out.imagenet_probs, torch.softmax(logits, dim=1).numpy(), atol=1e-6)
 
