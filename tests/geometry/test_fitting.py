@@ -240,6 +240,35 @@ def test_support_plane_puts_the_model_on_the_table():
     assert _iou(truth, fit) >= 0.85
 
 
+def test_only_parameters_pushed_through_their_bound_are_held():
+    states = fitting._States(scale=np.array([[1e-4, 0.05, 0.3]]), exps=np.array([[0.1, 2.0]]),
+                             t=np.zeros((1, 3)), rot=np.eye(3)[None])
+    outward = np.array([[-1.0, -1.0, 1.0, -1.0, 1.0, -1, -1, -1, 1, 1, 1]])
+    low, high = np.array([1e-4] * 3 + [0.1] * 2), np.array([0.3] * 3 + [2.0] * 2)
+    held = states.blocked(outward, low, high)
+    # The smallest semi-axis and the largest (at max_scale), e1 at its floor and e2 at its
+    # ceiling; never the free semi-axis, the translation or the rotation.
+    np.testing.assert_array_equal(held[0], [True, False, True, True, True] + [False] * 6)
+    assert states.blocked(-outward, low, high) is None  # pulled back inside: all free
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_box_at_the_exponent_floor_converges_without_the_damping_growing(seed):
+    # The exponents of a box sit on their lower bound. A step that still moves them is clipped
+    # back, its linear model over-promises, and the damping would grow step after step.
+    rng = np.random.default_rng(seed)
+    truth = Superquadric(scale=[0.04, 0.03, 0.06], exponents=[0.1, 0.1],
+                         rotation=Rotation.random(random_state=rng).as_matrix(), translation=[0.0, 0.1, 0.5])
+    cloud = view_cloud(truth, rng, n_points=600, noise=0.003)
+    start = fitting._States(truth.scale[None] * 1.2, truth.exponents[None].copy(), truth.translation[None] + 0.005,
+                            truth.rotation[None])
+    problem = fitting._Problem(cloud.points_m, np.ones(len(cloud.points_m)), np.zeros((0, 3)), 0.0)
+    states, _, iterations, damping = fitting._levenberg_marquardt(start, problem, 40, 1e-6, 0.12)
+    np.testing.assert_allclose(states.scale[0], truth.scale, rtol=2e-3)
+    assert iterations <= 7
+    assert damping[0] < 1e-2 * fitting._DAMPING.initial
+
+
 def test_iterations_are_bounded_and_fits_repeat_exactly():
     rng = np.random.default_rng(3)
     cloud = view_cloud(random_superquadric(rng), rng, noise=0.05, outliers=0.3)

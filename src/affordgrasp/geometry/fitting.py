@@ -410,6 +410,20 @@ class _States:
         self.t[index] = other.t
         self.rot[index] = other.rot
 
+    def blocked(
+        self, descent: NDArray[np.float64], low: NDArray[np.float64], high: NDArray[np.float64]
+    ) -> NDArray[np.bool_] | None:
+        """(S, 11) bool: semi-axes and exponents sitting on their bound (``low``, ``high``: (5,)
+        bounds of those five) that the (S, 11) ``descent`` direction pushes through, as
+        ``stepped`` would clip them back; None if there are none (the usual case)."""
+        bounded = np.concatenate([self.scale, self.exps], axis=1)
+        at_low, at_high = bounded <= low, bounded >= high
+        if not (at_low.any() or at_high.any()):
+            return None
+        push = descent[:, :5]
+        held = (at_low & (push < 0)) | (at_high & (push > 0))
+        return np.concatenate([held, np.zeros((len(held), _N_PARAMS - 5), dtype=bool)], axis=1) if held.any() else None
+
     def stepped(self, step: NDArray[np.float64], max_scale: float) -> _States:
         scale = np.clip(self.scale + step[:, 0:3], LIMITS.scale_min_m, max_scale)
         exps = np.clip(self.exps + step[:, 3:5], LIMITS.exponent_min, LIMITS.exponent_max)
@@ -801,6 +815,8 @@ def _levenberg_marquardt(
     eye = np.eye(_N_PARAMS)
     # Parameter magnitudes that make a step "small": metres for lengths, 1 for exponents and radians.
     typical = np.concatenate([np.full(3, extent), np.ones(2), np.full(3, extent), np.ones(3)])
+    low = np.array([LIMITS.scale_min_m] * 3 + [LIMITS.exponent_min] * 2)  # of the semi-axes and exponents
+    high = np.array([max_scale] * 3 + [LIMITS.exponent_max] * 2)
     state_iterations = 0
     sub, sub_size = problem, states.size
     for iteration in range(max_iterations):
@@ -809,12 +825,21 @@ def _levenberg_marquardt(
         jtj_a, jtr_a = jtj[active], jtr[active]
         diag = np.einsum("sii->si", jtj_a)
         lhs = jtj_a + (damping[active, None] * np.maximum(diag, _DAMPING.diagonal_floor))[:, :, None] * eye
+        # A parameter held on its bound takes no step: left in, its clipped step makes the
+        # linear model promise a reduction the clipped state cannot give, and the damping
+        # would grow step after step (an exponent at 0.1 for a box, say).
+        current = states if active.size == states.size else states.take(active)
+        blocked = current.blocked(-jtr_a, low, high)
+        if blocked is not None:
+            free = ~blocked
+            lhs = lhs * (free[:, :, None] & free[:, None, :]) + blocked[:, :, None] * eye
+            jtr_a = jtr_a * free
         step = -np.linalg.solve(lhs, jtr_a[..., None])[..., 0]
         # The cost reduction the linearised model predicts: -(2 h.J^T r + h.J^T J h).
         predicted = -(2.0 * np.einsum("si,si->s", step, jtr_a) + np.einsum("si,sij,sj->s", step, jtj_a, step))
         if active.size != sub_size:  # the active set only shrinks
             sub, sub_size = problem.take(active), active.size
-        trial = (states if active.size == states.size else states.take(active)).stepped(step, max_scale)
+        trial = current.stepped(step, max_scale)
         r_new, jac_new = _residuals(trial, sub, jacobian=not last)
         cost_new = np.einsum("sn,sn->s", r_new, r_new)
         better = cost_new < cost[active]
