@@ -1,4 +1,4 @@
-"""Atomic file writes: the new bytes or the old file, never a temporary left behind."""
+"""Atomic file writes (the new bytes or the old file, never a temporary left behind) and the user cache."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from affordgrasp.io.files import atomic_write, atomic_write_bytes
+from affordgrasp.io.files import atomic_write, atomic_write_bytes, user_cache_dir
 
 
 def test_atomic_write_bytes_replaces_the_file(tmp_path: Path) -> None:
@@ -34,3 +34,15 @@ def test_a_failed_write_keeps_the_old_file(tmp_path: Path) -> None:
 def test_a_missing_folder_raises_oserror(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         atomic_write_bytes(tmp_path / "missing" / "out.bin", b"data")
+
+
+def test_the_user_cache_follows_its_variable_then_xdg_then_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("AFFORDGRASP_CACHE_DIR", str(tmp_path / "own"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert user_cache_dir() == tmp_path / "own"
+    monkeypatch.delenv("AFFORDGRASP_CACHE_DIR")
+    assert user_cache_dir() == tmp_path / "xdg" / "affordgrasp"
+    monkeypatch.setenv("XDG_CACHE_HOME", "")  # empty counts as unset, as the convention says
+    assert user_cache_dir() == tmp_path / "home" / ".cache" / "affordgrasp"
+    assert not (tmp_path / "home").exists()  # named, not created

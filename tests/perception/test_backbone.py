@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from affordgrasp.datasets.builtin import build_builtin
 from affordgrasp.errors import InputError
+from affordgrasp.io.files import user_cache_dir
 from affordgrasp.perception.backbone import (
     Backbone,
     BackboneOutput,
@@ -102,6 +103,69 @@ def test_the_runtime_loads_on_the_first_call_and_threads_are_the_backbones_own()
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "efficientnet-lite0-57934424/pad196in224"
+
+
+def test_the_graph_is_kept_so_a_second_process_imports_neither_torch_nor_onnx(tmp_path: Path) -> None:
+    code = ("import sys\n"
+            "import numpy as np\n"
+            "from affordgrasp.perception.backbone import EfficientNetLite0\n"
+            "b = EfficientNetLite0(num_threads=1, graph_dir=sys.argv[1])\n"
+            "out = b([np.full((40, 30, 3), 90, np.uint8)])\n"
+            "print(b.graph_path.is_file(), 'torch' in sys.modules, 'onnx' in sys.modules, "
+            "float(out.features.sum()))\n")
+    runs = [subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=False)
+            for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr
+    first, second = (run.stdout.split() for run in runs)
+    assert first[:3] == ["True", "True", "True"]  # written with torch and onnx, then kept
+    assert second[:3] == ["True", "False", "False"]  # read back: neither is needed
+    assert first[3] == second[3]
+    assert [p.suffix for p in tmp_path.iterdir()] == [".onnx"]  # no temporary file left
+
+
+@pytest.mark.parametrize("kept", ["garbage", "another graph"])
+def test_an_unusable_kept_graph_is_written_again_with_a_warning(tmp_path: Path, crops: list,
+                                                                lite0_out: BackboneOutput, kept: str,
+                                                                caplog: pytest.LogCaptureFixture) -> None:
+    backbone = EfficientNetLite0(graph_dir=tmp_path)
+    if kept == "garbage":
+        backbone.graph_path.write_bytes(b"not a graph" * 100)
+    else:
+        import onnx
+        from onnx import TensorProto, helper
+
+        value = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])
+        graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "other", [value],
+                                  [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+        model.ir_version = 8
+        backbone.graph_path.write_bytes(model.SerializeToString())
+        assert onnx.load_from_string(backbone.graph_path.read_bytes()).graph.name == "other"
+    with caplog.at_level(logging.WARNING, logger="affordgrasp.perception.backbone"):
+        out = backbone(crops)
+    assert "writing it again" in caplog.text and str(backbone.graph_path) in caplog.text
+    np.testing.assert_allclose(out.features, lite0_out.features, atol=1e-5)
+    # The graph kept now is this backbone's.
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="affordgrasp.perception.backbone"):
+        EfficientNetLite0(graph_dir=tmp_path)(crops[:1])
+    assert caplog.text == ""
+
+
+def test_a_graph_dir_that_cannot_be_written_is_logged_and_the_backbone_works(
+        tmp_path: Path, crops: list, lite0_out: BackboneOutput, caplog: pytest.LogCaptureFixture) -> None:
+    blocked = tmp_path / "a file"
+    blocked.write_text("")
+    with caplog.at_level(logging.WARNING, logger="affordgrasp.perception.backbone"):
+        out = EfficientNetLite0(graph_dir=blocked)(crops)
+    assert "could not keep the runtime graph" in caplog.text
+    np.testing.assert_allclose(out.features, lite0_out.features, atol=1e-5)
+
+
+def test_the_default_graph_dir_is_the_user_cache(tmp_path: Path) -> None:
+    assert EfficientNetLite0().graph_dir == user_cache_dir()
+    assert EfficientNetLite0(graph_dir=str(tmp_path)).graph_dir == tmp_path
 
 
 def test_output_shapes_dtypes_and_probabilities(lite0_out: BackboneOutput, crops: list) -> None:

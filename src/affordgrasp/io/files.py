@@ -1,4 +1,4 @@
-"""File writing that never leaves a half-written file behind."""
+"""File writing that never leaves a half-written file behind, and where the library keeps its cache."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_bytes"]
+__all__ = ["atomic_write", "atomic_write_bytes", "user_cache_dir"]
 
 
 def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
@@ -34,3 +34,16 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> None:
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through :func:`atomic_write`."""
     atomic_write(path, lambda stream: stream.write(data))
+
+
+def user_cache_dir() -> Path:
+    """The folder for files the library derives once per machine and keeps.
+
+    ``$AFFORDGRASP_CACHE_DIR`` if set, else ``affordgrasp`` in ``$XDG_CACHE_HOME`` (by default
+    ``~/.cache``), as the XDG base-directory convention has it. It is not created here.
+    """
+    chosen = os.environ.get("AFFORDGRASP_CACHE_DIR")
+    if chosen:
+        return Path(chosen)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "affordgrasp"
