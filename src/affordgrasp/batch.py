@@ -5,8 +5,8 @@
 state once from a small picklable spec (:class:`PipelineSpec`, :class:`BackboneSpec`), and
 every item carries what makes it deterministic: a view's random choices come from a stream
 seeded by ``(seed, view index)``, so no result depends on which worker ran it or in which
-order. Torch computes with one thread everywhere (its results change in the last bits with the
-thread count), so local, process and Ray runs give equal numbers::
+order. The backbone runs on one thread everywhere (a network's results can change in the last
+bits with the thread count), so local, process and Ray runs give equal numbers::
 
     from affordgrasp.batch import PipelineSpec, predict_views
     from affordgrasp.executors import ProcessExecutor
@@ -175,7 +175,7 @@ class BackboneSpec:
         return EfficientNetLite0().name
 
     def build(self) -> Backbone:
-        """The backbone; torch loads on its first image."""
+        """The backbone; its runtime graph loads on its first image."""
         from affordgrasp.perception.backbone import CachedBackbone, FeatureCache
 
         backbone = EfficientNetLite0(num_threads=1)

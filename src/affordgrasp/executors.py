@@ -12,7 +12,7 @@ Every executor has one method, :meth:`Executor.map`, with the same contract:
 Per-worker state
 ----------------
 Batch work often needs heavy state -- a :class:`~affordgrasp.pipeline.Pipeline` holds a
-knowledge base and a torch network -- that should be built once per worker, not sent with
+knowledge base and an image network -- that should be built once per worker, not sent with
 every item. ``map`` takes it as a *setup*: a small picklable object with a ``build()`` method
 (e.g. :class:`~affordgrasp.batch.PipelineSpec`). The setup travels to each worker once; the
 worker calls ``setup.build()`` on the first item it runs and keeps the result for the rest of
@@ -39,8 +39,8 @@ Workers
 -------
 :class:`LocalExecutor` runs everything in the calling thread. :class:`ProcessExecutor` starts
 a ``concurrent.futures`` process pool for each ``map`` call with the ``spawn`` (default) or
-``forkserver`` start method -- never ``fork``, which is unsafe once torch has started its
-threads. :class:`RayExecutor` starts one Ray actor per worker for each ``map`` call, each
+``forkserver`` start method -- never ``fork``, which is unsafe once a library (torch, ONNX
+Runtime, BLAS) has started its threads. :class:`RayExecutor` starts one Ray actor per worker for each ``map`` call, each
 holding one CPU, and gathers results with ``ray.wait`` as they finish. Process and Ray workers
 limit torch, OpenMP and BLAS to one thread, so ``n`` workers use ``n`` cores; the local
 executor leaves the calling process's thread settings alone.

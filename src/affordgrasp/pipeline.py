@@ -473,7 +473,7 @@ class Pipeline:
         Trained attribute heads; without them only label-free sources and named rooms speak.
     backbone : Backbone, optional
         Image features; by default an :class:`~affordgrasp.perception.backbone.EfficientNetLite0`,
-        which loads torch on the first image.
+        which loads its runtime graph on the first image.
     hand : HandProfile or str
         The end-effector (a profile or the name of a packaged one).
     options : PipelineOptions
@@ -487,7 +487,7 @@ class Pipeline:
         if backbone is None:
             from affordgrasp.perception.backbone import EfficientNetLite0
 
-            backbone = EfficientNetLite0()  # torch and the weights load on the first image
+            backbone = EfficientNetLite0()  # the runtime graph loads on the first image
         # Checks the heads against the schema and the backbone.
         self.perceiver = AttributePerceiver(kb.schema, model=model, backbone=backbone, options=options.perception)
         self.kb = kb

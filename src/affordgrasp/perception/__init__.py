@@ -1,7 +1,8 @@
 """Attribute perception (thesis chapter 4): backbone features, trained heads, label-free sources.
 
-torch is imported only when a backbone first looks at an image, and scikit-learn (which the
-heads build on) only when they are first used: importing this package costs neither.
+ONNX Runtime is imported only when a backbone first looks at an image (torch and onnx only when
+it first writes its runtime graph), and scikit-learn (which the heads build on) only when they
+are first used: importing this package costs none of them.
 """
 
 from importlib import import_module
