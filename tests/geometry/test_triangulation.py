@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, cKDTree
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.errors import InputError, UnitsError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.geometry.triangulation import (
     CandidateOptions,
+    _delaunay_2d,
     _unique_rows,
     circumcircle_diameters,
     grasp_candidates,
@@ -124,6 +125,37 @@ def test_unique_rows_matches_a_sorted_row_wise_unique(n: int, m: int, seed: int)
     repeated = rng.permuted(rows[rng.integers(0, m, size=m // 2)], axis=1)
     triangles = np.concatenate([rows, repeated])
     np.testing.assert_array_equal(_unique_rows(triangles), np.unique(np.sort(triangles, axis=1), axis=0))
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(3, 300), seed=st.integers(0, 2**32 - 1))
+def test_chart_delaunay_matches_qhull_in_general_position(n: int, seed: int) -> None:
+    """Random points are in general position (no four co-circular), where the Delaunay
+    triangulation is unique: both libraries must give the same triangles."""
+    xy = np.random.default_rng(seed).uniform(-0.05, 0.05, (n, 2))
+    ours = np.sort(_delaunay_2d(xy), axis=1)
+    theirs = np.sort(Delaunay(xy).simplices, axis=1)
+    np.testing.assert_array_equal(_unique_rows(ours), _unique_rows(theirs))
+    assert len(ours) == len(theirs)
+
+
+def test_chart_delaunay_of_collinear_or_coincident_points() -> None:
+    line = np.column_stack([np.linspace(0.0, 0.1, 7), np.linspace(0.0, 0.05, 7)])
+    assert _delaunay_2d(line).shape == (0, 3)
+    square = np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]])
+    doubled = np.concatenate([square, square[[2, 0]]])
+    triangles = _delaunay_2d(doubled)
+    assert triangles.shape == (2, 3)
+    assert set(triangles.ravel()) == {0, 1, 2, 3}  # the first of each pair is triangulated
+
+
+def test_repeated_observed_points_give_the_same_candidates() -> None:
+    rng = np.random.default_rng(5)
+    observed = observed_side(MUG, 600, 0.001, rng)
+    once = grasp_candidates(MUG, observed)
+    twice = grasp_candidates(MUG, np.concatenate([observed, observed[::3]]))
+    np.testing.assert_array_equal(np.unique(twice.points_m, axis=0), np.unique(once.points_m, axis=0))
+    assert circumcircle_diameters(twice.points_m, twice.triangles).max() <= twice.diameter_threshold_m
 
 
 def test_long_thin_boxes_keep_their_samples() -> None:

@@ -17,8 +17,9 @@ of that face's normal (``CandidateOptions.chart_cos``), so every point is in at 
 chart: the largest component of a unit normal is at least ``1/sqrt(3)``, i.e. within 54.7
 degrees. A convex surface seen along a face normal is a graph over that face, so the
 orthographic projection of a chart is one-to-one, and flat faces are projected without
-distortion. Each chart is triangulated in 2-D with Qhull (``scipy.spatial.Delaunay``);
-the union of the chart triangles, without duplicates, is filtered by the circumcircle
+distortion. Each chart is triangulated in 2-D with CDT (``pythoncdt``, exact predicates;
+about three times faster than Qhull's lifted hull on these charts); the union of the chart
+triangles, without duplicates, is filtered by the circumcircle
 diameter of the 3-D triangles, in metres. Triangles may overlap where charts do; they are
 used for their vertices and sizes, not as a mesh. Where a bend is tighter than the
 sampling spacing (a sharp apex, the rim of a thin plate) a point's neighbours can fall in
@@ -33,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+import pythoncdt
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
@@ -41,13 +43,6 @@ from affordgrasp.geometry.superquadric import Superquadric
 __all__ = ["CandidateOptions", "GraspCandidates", "grasp_candidates", "circumcircle_diameters", "close_pairs"]
 
 logger = logging.getLogger(__name__)
-
-# Qhull joggles the chart coordinates (by its default, about 1e-11 of their extent) instead
-# of merging the facets of co-circular points, which the model's ring samples are full of:
-# the same candidates, a quarter faster. Joggling adds slivers along straight stretches of a
-# chart's hull; the diameter threshold removes them. Qhull's joggle is seeded, so the output
-# is reproducible.
-_QHULL_CHART = "QJ"
 
 
 @dataclass(frozen=True)
@@ -235,16 +230,32 @@ def _chart_triangles(
         plane = [k for k in range(3) if k != axis]
         for side in (1.0, -1.0):
             members = np.flatnonzero(side * normals_obj[:, axis] >= chart_cos)
-            if members.size < 3:
-                continue
-            try:
-                simplices = Delaunay(points_obj[np.ix_(members, plane)], qhull_options=_QHULL_CHART).simplices
-            except QhullError:  # a chart with collinear points has no triangles
-                continue
-            parts.append(members[simplices])
-    if not parts:
+            if members.size >= 3:
+                parts.append(members[_delaunay_2d(points_obj[np.ix_(members, plane)])])
+    if not parts or not sum(len(part) for part in parts):
         raise DegenerateCloudError("could not triangulate the candidate points in any chart")
     return np.concatenate(parts)
+
+
+def _delaunay_2d(xy: NDArray[np.float64]) -> NDArray[np.int64]:
+    """(m, 3) int: Delaunay triangles of (n, 2) points, indices into ``xy``; none when they
+    are collinear. Of points at the same place only the first is triangulated."""
+    xy = np.ascontiguousarray(xy, dtype=np.float64)
+    try:
+        return _cdt_triangles(xy)
+    except RuntimeError:  # CDT refuses coincident vertices; rare, so looked for only then
+        _, first = np.unique(xy, axis=0, return_index=True)
+        first.sort()
+        return first[_cdt_triangles(xy[first])] if first.size >= 3 else np.zeros((0, 3), dtype=np.int64)
+
+
+def _cdt_triangles(xy: NDArray[np.float64]) -> NDArray[np.int64]:
+    triangulation = pythoncdt.Triangulation(
+        pythoncdt.VertexInsertionOrder.AUTO, pythoncdt.IntersectingConstraintEdges.NOT_ALLOWED, 0.0
+    )
+    triangulation.insert_vertices(xy)
+    triangulation.erase_super_triangle()  # what is left triangulates the convex hull
+    return triangulation.triangles_array(copy=False)["vertices"].astype(np.int64)
 
 
 def _local_triangles(
