@@ -230,17 +230,19 @@ class Superquadric:
             normal, axis=1
         )
         d_rho, d_height = np.diff(grid.rho), np.diff(grid.height)
-        # The (points x rings) table of arc lengths is the cost here: built in place, as a
-        # square root of squares (np.hypot is several times slower on it).
-        arc = np.multiply.outer(support, d_rho)
+        # The (rings x points) table of arc lengths is the cost here: built in place, as a
+        # square root of squares (np.hypot is several times slower on it), and summed down its
+        # columns one row at a time (np.cumsum does not vectorise across them: 6x slower).
+        arc = np.multiply.outer(d_rho, support)
         np.square(arc, out=arc)
-        arc += np.square(a3 * d_height)
+        arc += np.square(a3 * d_height)[:, None]
         np.sqrt(arc, out=arc)
-        np.cumsum(arc, axis=1, out=arc)  # column j: arc length from the bottom pole to ring j + 1
-        rows = np.arange(grid.ring_of.size)
+        for j in range(1, arc.shape[0]):  # row j: arc length from the bottom pole to ring j + 1
+            np.add(arc[j - 1], arc[j], out=arc[j])
+        columns = np.arange(grid.ring_of.size)
         ring = grid.ring_of
-        level = np.floor(arc[rows, np.maximum(ring - 1, 0)] * (ring > 0) / spacing_m + 0.5)
-        below = np.floor(arc[rows, np.maximum(ring - 2, 0)] * (ring > 1) / spacing_m + 0.5)
+        level = np.floor(arc[np.maximum(ring - 1, 0), columns] * (ring > 0) / spacing_m + 0.5)
+        below = np.floor(arc[np.maximum(ring - 2, 0), columns] * (ring > 1) / spacing_m + 0.5)
         keep = (level > below) | (ring == 0) | (ring == grid.counts.size - 1)
         return self.cloud_from_obj(grid.points_obj[keep])
 
