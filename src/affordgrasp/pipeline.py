@@ -355,26 +355,29 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
     dense = find_regions(candidates, options=region_options)
     if not dense:  # no dense spot anywhere: every candidate may hold the hand, one side at a time
         dense = find_regions(candidates, options=relaxed, groups=sectors)
-    dense_poses = _region_poses(dense, superquadric, hand, support_plane, frame_id, pose_options)
+    band, regions = every, ()
+    reason = "not to contain: dense regions, ranked by the combined score"
+    if contain:
+        band = central_slabs(slab_options)
+        within = np.isin(slab_of, band)
+        regions = find_regions(candidates, options=region_options, within=within, groups=sectors)
+        reason = f"to contain: dense candidates of the central slabs {band[0]}-{band[-1]} of {slab_options.n_slabs}"
+        if not regions:  # no dense spot on the band: every band candidate may hold the hand
+            regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
+            reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
+                      "so every candidate there was allowed")
+    # One call poses both lists: its cost is mostly per call, not per region.
+    poses = _region_poses(dense + regions, superquadric, hand, support_plane, frame_id, pose_options)
+    dense_poses, poses = poses[: len(dense)], poses[len(dense):]
     # The thesis's regions: ranked by density alone, the other factors reported but not applied.
     before = _ranked(dense, dense_poses, slab_of, every, support_plane,
                      replace(scoring, infeasible_factor=1.0))
     before = tuple(sorted(before, key=lambda r: -r.density))
     if not contain:
         after = _ranked(dense, dense_poses, slab_of, every, support_plane, scoring)
-        return ConstrainedGrasps(before, after, vertical, slab_of, every, False,
-                                 "not to contain: dense regions, ranked by the combined score")
-    band = central_slabs(slab_options)
-    within = np.isin(slab_of, band)
-    regions = find_regions(candidates, options=region_options, within=within, groups=sectors)
-    reason = f"to contain: dense candidates of the central slabs {band[0]}-{band[-1]} of {slab_options.n_slabs}"
-    if not regions:  # no dense spot on the band: every band candidate may hold the hand
-        regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
-        reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
-                  "so every candidate there was allowed")
-    poses = _region_poses(regions, superquadric, hand, support_plane, frame_id, pose_options)
-    after = _ranked(regions, poses, slab_of, band, support_plane, scoring)
-    return ConstrainedGrasps(before, after, vertical, slab_of, band, True, reason)
+    else:
+        after = _ranked(regions, poses, slab_of, band, support_plane, scoring)
+    return ConstrainedGrasps(before, after, vertical, slab_of, band, contain, reason)
 
 
 # -- the whole pipeline (thesis figure 5.1) --------------------------------------------------------
