@@ -46,3 +46,14 @@ def test_the_user_cache_follows_its_variable_then_xdg_then_home(tmp_path: Path, 
     monkeypatch.setenv("XDG_CACHE_HOME", "")  # empty counts as unset, as the convention says
     assert user_cache_dir() == tmp_path / "home" / ".cache" / "affordgrasp"
     assert not (tmp_path / "home").exists()  # named, not created
+
+
+def test_without_a_home_folder_there_is_no_user_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("AFFORDGRASP_CACHE_DIR", raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+
+    def no_home() -> Path:
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    assert user_cache_dir() is None

@@ -163,6 +163,18 @@ def test_a_graph_dir_that_cannot_be_written_is_logged_and_the_backbone_works(
     np.testing.assert_allclose(out.features, lite0_out.features, atol=1e-5)
 
 
+def test_without_any_cache_folder_the_graph_is_written_and_the_backbone_works(
+        monkeypatch: pytest.MonkeyPatch, crops: list, lite0_out: BackboneOutput, caplog: pytest.LogCaptureFixture) -> None:
+    monkeypatch.setattr("affordgrasp.perception.backbone.user_cache_dir", lambda: None)
+    backbone = EfficientNetLite0()
+    assert backbone.graph_dir is None and backbone.graph_path is None
+    assert "graph_dir=None" in repr(backbone)
+    with caplog.at_level(logging.WARNING, logger="affordgrasp.perception.backbone"):
+        out = backbone(crops)
+    assert "no folder to keep the runtime graph" in caplog.text
+    np.testing.assert_allclose(out.features, lite0_out.features, atol=1e-5)
+
+
 def test_the_default_graph_dir_is_the_user_cache(tmp_path: Path) -> None:
     assert EfficientNetLite0().graph_dir == user_cache_dir()
     assert EfficientNetLite0(graph_dir=str(tmp_path)).graph_dir == tmp_path

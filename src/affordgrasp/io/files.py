@@ -36,14 +36,21 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     atomic_write(path, lambda stream: stream.write(data))
 
 
-def user_cache_dir() -> Path:
+def user_cache_dir() -> Path | None:
     """The folder for files the library derives once per machine and keeps.
 
     ``$AFFORDGRASP_CACHE_DIR`` if set, else ``affordgrasp`` in ``$XDG_CACHE_HOME`` (by default
-    ``~/.cache``), as the XDG base-directory convention has it. It is not created here.
+    ``~/.cache``), as the XDG base-directory convention has it. It is not created here. None
+    when neither variable is set and the process has no home folder (a service account
+    without ``$HOME`` or a passwd entry, as in some containers).
     """
     chosen = os.environ.get("AFFORDGRASP_CACHE_DIR")
     if chosen:
         return Path(chosen)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = str(Path.home() / ".cache")
+        except (RuntimeError, KeyError):  # what pathlib raises when no home folder can be found
+            return None
     return Path(base) / "affordgrasp"
