@@ -81,7 +81,7 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
     problem = fitting._Problem(
         cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), free, 0.7, euclidean, plane, 3.0, seen
     )
-    _, jac = fitting._residuals(states, problem, jacobian=True)
+    jac = fitting._residuals(states, problem, jacobian=True)[1].transpose(0, 2, 1)  # (S, rows, 11)
     # Free-space residuals switch on and off at F = 1: skip the few that straddle it.
     g_plus = fitting._residuals(states, fitting._Problem(free, np.ones(60), np.empty((0, 3)), 0, True), jacobian=False)[0]
     smooth = np.ones(jac.shape[:2], dtype=bool)
@@ -103,7 +103,7 @@ def test_analytic_jacobian_of_data_rows_alone_matches_finite_differences(euclide
     rng, _, cloud, states = _jacobian_case(seed)
     problem = fitting._Problem(cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), np.empty((0, 3)), 0.0,
                                euclidean)
-    _, jac = fitting._residuals(states, problem, jacobian=True)
+    jac = fitting._residuals(states, problem, jacobian=True)[1].transpose(0, 2, 1)  # (S, rows, 11)
     _assert_matches_differences(jac, states, problem, np.ones(jac.shape[:2], dtype=bool))
 
 

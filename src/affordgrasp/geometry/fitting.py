@@ -506,14 +506,14 @@ class _Seen:
             return r, None
         u = (points - self.observed[nearest].reshape(points.shape)) / np.maximum(distance, 1e-12)[..., None]
         u_obj = u @ states.rot  # the pull direction in the object frame
-        jac = np.empty(r.shape + (_N_PARAMS,))
-        jac[..., 0:3] = u_obj * q / states.scale[:, None, :]
-        jac[..., 3] = np.einsum("skj,skj->sk", u_obj, dq_de1)
-        jac[..., 4] = np.einsum("skj,skj->sk", u_obj, dq_de2)
-        jac[..., 5:8] = u
+        jac = np.empty((r.shape[0], _N_PARAMS, r.shape[1]))  # parameters first, as in _distance_rows
+        jac[:, 0:3] = (u_obj * q / states.scale[:, None, :]).transpose(0, 2, 1)
+        jac[:, 3] = np.einsum("skj,skj->sk", u_obj, dq_de1)
+        jac[:, 4] = np.einsum("skj,skj->sk", u_obj, dq_de2)
+        jac[:, 5:8] = u.transpose(0, 2, 1)
         # m = t + R q and R <- R exp([w]x) moves m by -R [q]x w: dr/dw = q x u_obj.
-        jac[..., 8:11] = _cross(q, u_obj)
-        return r, jac * w[..., None]
+        jac[:, 8:11] = _cross(q, u_obj).transpose(0, 2, 1)
+        return r, jac * w[:, None, :]
 
 
 # Parametric angles of the samples the visibility residual checks (kept off the axis planes,
@@ -547,7 +547,7 @@ def _grid_points(states: _States) -> tuple[NDArray[np.float64], NDArray[np.float
 def _residuals(
     states: _States, problem: _Problem, *, jacobian: bool
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Residuals (S, n + m + ...) and, optionally, their Jacobian (S, n + m + ..., 11).
+    """Residuals (S, n + m + ...) and, optionally, their Jacobian (S, 11, n + m + ...).
 
     Data residual: ``w * sqrt(a1 a2 a3) * (F^e1 - 1)`` (eq. 3.3), or, for ``problem.euclidean``,
     the first-order Euclidean distance to the surface (see :func:`_distance_rows`).
@@ -575,14 +575,14 @@ def _residuals(
         plane_weight = np.broadcast_to(np.asarray(problem.plane_weight, dtype=np.float64).reshape(-1), (states.size,))
         pieces.append((plane_weight * contact)[:, None])
         if jacobian:
-            jac_pieces.append((plane_weight[:, None] * contact_jac)[:, None, :])
+            jac_pieces.append((plane_weight[:, None] * contact_jac)[:, :, None])
     if problem.seen is not None:
         unseen, unseen_jac = problem.seen.residuals(states, jacobian=jacobian)
         pieces.append(unseen)
         jac_pieces.append(unseen_jac)
     if len(pieces) == 1:
         return r, jac
-    return np.concatenate(pieces, axis=1), (np.concatenate(jac_pieces, axis=1) if jacobian else None)
+    return np.concatenate(pieces, axis=1), (np.concatenate(jac_pieces, axis=2) if jacobian else None)
 
 
 def _object_points(states: _States, points: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -606,7 +606,7 @@ def _distance_rows(
     jacobian: bool,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """Residuals (S, k) of object-frame points ``p`` (S, k, 3), whose ``log F`` terms are
-    ``terms``, times ``weight`` (S, k); and, optionally, their Jacobian (S, k, 11).
+    ``terms``, times ``weight`` (S, k); and, optionally, their Jacobian (S, 11, k).
 
     The first ``n_first`` points are measured by ``kind``, the others radially. With
     ``G = F^e1``:
@@ -642,12 +642,14 @@ def _distance_rows(
     r_out = r if weight is None else r * weight
     if not jacobian:
         return r_out, None
-    # d log G / d l_j with l_j = log(|p_j| / a_j), d log G / d e1, d log G / d e2.
-    dlogg_dl = e1[..., None] * terms.dlogf_dl
+    # d log G / d l_j = e1 d log F / d l_j with l_j = log(|p_j| / a_j); d log G / d e1, d e2.
     dlogg_de1 = terms.log_f - terms.alpha * (e2 / e1) * terms.log_s - (1 - terms.alpha) * terms.log_w
     dlogg_de2 = terms.alpha * (terms.log_s - terms.beta * terms.log_u - (1 - terms.beta) * terms.log_v)
-    jac = np.empty(r.shape + (_N_PARAMS,))
-    dr_dp = np.empty(p.shape)
+    # Parameters first, rows last, and one coordinate at a time: every write is a contiguous
+    # row, and numpy multiplies (S, k) arrays several times faster than it broadcasts an
+    # (S, k, 1) factor over (S, k, 3).
+    jac = np.empty((r.shape[0], _N_PARAMS, r.shape[1]))
+    dr_dp = np.empty((p.shape[0], 3, p.shape[1]))
     # Rows measured by eq. 3.3 or radially are functions of log G (and |p|); Euclidean rows
     # get their own derivatives below.
     by_log_g = slice(n_first, None) if kind == "euclidean" else slice(None)
@@ -655,27 +657,37 @@ def _distance_rows(
     outer = 0.5 * norm[:, by_log_g] * inv_sqrt_g[:, by_log_g] if any_radial else np.empty(g[:, by_log_g].shape)
     if kind == "algebraic":
         outer[:, first] = volume * g[:, first]
-    dr_dp[:, by_log_g] = outer[..., None] * dlogg_dl[:, by_log_g] / terms.p_safe[:, by_log_g]
-    jac[:, by_log_g, 0:3] = -outer[..., None] * dlogg_dl[:, by_log_g] / scale
-    jac[:, by_log_g, 3] = outer * dlogg_de1[:, by_log_g]
-    jac[:, by_log_g, 4] = outer * dlogg_de2[:, by_log_g]
+    dr_dlogf = outer * e1
+    for j in range(3):
+        dr_dl = dr_dlogf * terms.dlogf_dl[:, by_log_g, j]
+        np.divide(dr_dl, terms.p_safe[:, by_log_g, j], out=dr_dp[:, j, by_log_g])
+        np.divide(dr_dl, -scale[..., j], out=jac[:, j, by_log_g])
+    np.multiply(outer, dlogg_de1[:, by_log_g], out=jac[:, 3, by_log_g])
+    np.multiply(outer, dlogg_de2[:, by_log_g], out=jac[:, 4, by_log_g])
     if any_radial:
         # The radial distance's |p| moves with the point too; the rotation columns below
         # cancel that part, as they should (rotations about the centre keep |p|).
-        dr_dp[:, radial] += ((1.0 - inv_sqrt_g[:, radial]) / np.maximum(norm[:, radial], 1e-300))[..., None] * p[:, radial]
+        along = (1.0 - inv_sqrt_g[:, radial]) / np.maximum(norm[:, radial], 1e-300)
+        for j in range(3):
+            dr_dp[:, j, radial] += along * p[:, radial, j]
     if kind == "algebraic":
-        jac[:, first, 0:3] += 0.5 * r[:, first, None] / scale  # the sqrt(a1 a2 a3) factor
+        half_r = 0.5 * r[:, first]
+        for j in range(3):
+            jac[:, j, first] += half_r / scale[..., j]  # the sqrt(a1 a2 a3) factor
     elif kind == "euclidean":
-        dr_dp[:, first] = _euclidean_jacobian(
-            first_terms, euclidean_terms, r[:, first], inv_sqrt_g[:, first], dlogg_dl[:, first],
-            dlogg_de1[:, first], dlogg_de2[:, first], scale, e1, e2, jac[:, first],
-        )
+        dr_dp[:, :, first] = _euclidean_jacobian(
+            first_terms, euclidean_terms, r[:, first], inv_sqrt_g[:, first], e1[..., None] * terms.dlogf_dl[:, first],
+            dlogg_de1[:, first], dlogg_de2[:, first], scale, e1, e2, jac[:, :, first],
+        ).transpose(0, 2, 1)
     if weight is not None:
-        jac[..., 0:5] *= weight[..., None]
-        dr_dp *= weight[..., None]
-    jac[..., 5:8] = -(dr_dp @ states.rot.transpose(0, 2, 1))
+        weight = np.broadcast_to(weight, r.shape)[:, None, :]
+        jac[:, 0:5] *= weight
+        dr_dp *= weight
+    np.negative(states.rot @ dr_dp, out=jac[:, 5:8])
     # d/dw of p_obj under R <- R exp([w]x) is [p]x, so dr/dw = dr/dp x p.
-    jac[..., 8:11] = _cross(dr_dp, p)
+    jac[:, 8] = dr_dp[:, 1] * p[..., 2] - dr_dp[:, 2] * p[..., 1]
+    jac[:, 9] = dr_dp[:, 2] * p[..., 0] - dr_dp[:, 0] * p[..., 2]
+    jac[:, 10] = dr_dp[:, 0] * p[..., 1] - dr_dp[:, 1] * p[..., 0]
     return r_out, jac
 
 
@@ -708,7 +720,8 @@ def _euclidean_jacobian(
     e2: NDArray[np.float64],
     jac: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Fill the shape columns (0-4) of ``jac`` for ``r = A / B`` and return ``dr / dp``.
+    """Fill the shape parameters' rows (0-4) of ``jac`` (S, 11, k) for ``r = A / B`` and
+    return ``dr / dp`` (S, k, 3).
 
     ``dr = (dA - r dB) / B``. ``B``'s derivatives need those of ``D = (2 / e1) (alpha beta,
     alpha (1 - beta), 1 - alpha)``, through the mixing weights: ``d alpha = alpha (1 - alpha) dX``
@@ -741,9 +754,9 @@ def _euclidean_jacobian(
     # dA = (1 / e1) G^-1/2 d log G - (A / e1) de1.
     da_coef = inv_sqrt_g / e1
     inv_b = 1.0 / big_b
-    jac[..., 0:3] = -((da_coef * inv_b)[..., None] * dlogg_dl - (r * inv_b)[..., None] * dB_dl) / scale
-    jac[..., 3] = (da_coef * dlogg_de1 - big_a / e1 - r * dB_de1) * inv_b
-    jac[..., 4] = (da_coef * dlogg_de2 - r * dB_de2) * inv_b
+    jac[:, 0:3] = (-((da_coef * inv_b)[..., None] * dlogg_dl - (r * inv_b)[..., None] * dB_dl) / scale).transpose(0, 2, 1)
+    jac[:, 3] = (da_coef * dlogg_de1 - big_a / e1 - r * dB_de1) * inv_b
+    jac[:, 4] = (da_coef * dlogg_de2 - r * dB_de2) * inv_b
     return (da_coef[..., None] * dlogg_dl / p - r[..., None] * dB_dp) * inv_b[..., None]
 
 
@@ -865,8 +878,8 @@ def _levenberg_marquardt(
 def _normal_equations(
     jac: NDArray[np.float64], r: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    jac_t = jac.transpose(0, 2, 1)
-    return jac_t @ jac, (jac_t @ r[..., None])[..., 0]
+    """``J^T J`` (S, 11, 11) and ``J^T r`` (S, 11) from a Jacobian stored parameters first, (S, 11, k)."""
+    return jac @ jac.transpose(0, 2, 1), (jac @ r[..., None])[..., 0]
 
 
 # ---------------------------------------------------------------------------------- starts
