@@ -164,7 +164,8 @@ def test_a_graph_dir_that_cannot_be_written_is_logged_and_the_backbone_works(
 
 
 def test_without_any_cache_folder_the_graph_is_written_and_the_backbone_works(
-        monkeypatch: pytest.MonkeyPatch, crops: list, lite0_out: BackboneOutput, caplog: pytest.LogCaptureFixture) -> None:
+        monkeypatch: pytest.MonkeyPatch, crops: list, lite0_out: BackboneOutput,
+        caplog: pytest.LogCaptureFixture) -> None:
     monkeypatch.setattr("affordgrasp.perception.backbone.user_cache_dir", lambda: None)
     backbone = EfficientNetLite0()
     assert backbone.graph_dir is None and backbone.graph_path is None

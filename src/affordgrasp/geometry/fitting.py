@@ -754,7 +754,8 @@ def _euclidean_jacobian(
     # dA = (1 / e1) G^-1/2 d log G - (A / e1) de1.
     da_coef = inv_sqrt_g / e1
     inv_b = 1.0 / big_b
-    jac[:, 0:3] = (-((da_coef * inv_b)[..., None] * dlogg_dl - (r * inv_b)[..., None] * dB_dl) / scale).transpose(0, 2, 1)
+    dr_dl = (da_coef * inv_b)[..., None] * dlogg_dl - (r * inv_b)[..., None] * dB_dl
+    jac[:, 0:3] = (-dr_dl / scale).transpose(0, 2, 1)
     jac[:, 3] = (da_coef * dlogg_de1 - big_a / e1 - r * dB_de1) * inv_b
     jac[:, 4] = (da_coef * dlogg_de2 - r * dB_de2) * inv_b
     return (da_coef[..., None] * dlogg_dl / p - r[..., None] * dB_dp) * inv_b[..., None]
