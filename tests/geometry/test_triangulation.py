@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.spatial import Delaunay, cKDTree
 from scipy.spatial.transform import Rotation
 
-from affordgrasp.errors import InputError, UnitsError
+from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.geometry.triangulation import (
     CandidateOptions,
@@ -147,6 +147,15 @@ def test_chart_delaunay_of_collinear_or_coincident_points() -> None:
     triangles = _delaunay_2d(doubled)
     assert triangles.shape == (2, 3)
     assert set(triangles.ravel()) == {0, 1, 2, 3}  # the first of each pair is triangulated
+
+
+def test_a_chart_the_triangulator_refuses_is_a_degenerate_cloud(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(xy: np.ndarray) -> np.ndarray:
+        raise RuntimeError("refused")
+
+    monkeypatch.setattr("affordgrasp.geometry.triangulation._cdt_triangles", refuse)
+    with pytest.raises(DegenerateCloudError, match="could not triangulate a candidate chart of 5 points: refused"):
+        _delaunay_2d(np.random.default_rng(0).uniform(size=(5, 2)))
 
 
 def test_repeated_observed_points_give_the_same_candidates() -> None:

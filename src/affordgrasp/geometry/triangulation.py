@@ -246,7 +246,12 @@ def _delaunay_2d(xy: NDArray[np.float64]) -> NDArray[np.int64]:
     except RuntimeError:  # CDT refuses coincident vertices; rare, so looked for only then
         _, first = np.unique(xy, axis=0, return_index=True)
         first.sort()
-        return first[_cdt_triangles(xy[first])] if first.size >= 3 else np.zeros((0, 3), dtype=np.int64)
+    if first.size < 3:
+        return np.zeros((0, 3), dtype=np.int64)
+    try:
+        return first[_cdt_triangles(xy[first])]
+    except RuntimeError as exc:
+        raise DegenerateCloudError(f"could not triangulate a candidate chart of {len(xy)} points: {exc}") from None
 
 
 def _cdt_triangles(xy: NDArray[np.float64]) -> NDArray[np.int64]:
