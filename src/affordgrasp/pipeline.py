@@ -377,7 +377,7 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFi
         after = _ranked(dense, dense_poses, slab_of, every, support_plane, scoring)
     else:
         after = _ranked(regions, poses, slab_of, band, support_plane, scoring)
-    return ConstrainedGrasps(before, after, vertical, slab_of, band, contain, reason)
+    return ConstrainedGrasps(before, after, vertical, slab_of, band, bool(contain), reason)
 
 
 # -- the whole pipeline (thesis figure 5.1) --------------------------------------------------------
