@@ -19,8 +19,8 @@ degrees. A convex surface seen along a face normal is a graph over that face, so
 orthographic projection of a chart is one-to-one, and flat faces are projected without
 distortion. Each chart is triangulated in 2-D with CDT (``pythoncdt``, exact predicates;
 about three times faster than Qhull's lifted hull on these charts); the union of the chart
-triangles, without duplicates, is filtered by the circumcircle
-diameter of the 3-D triangles, in metres. Triangles may overlap where charts do; they are
+triangles, without duplicates, is filtered by the circumcircle diameter of the 3-D
+triangles, in metres. Triangles may overlap where charts do; they are
 used for their vertices and sizes, not as a mesh. Where a bend is tighter than the
 sampling spacing (a sharp apex, the rim of a thin plate) a point's neighbours can fall in
 other charts; the few points left without a small triangle get one from a 3-D Delaunay

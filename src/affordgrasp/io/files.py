@@ -51,6 +51,6 @@ def user_cache_dir() -> Path | None:
     if not base:
         try:
             base = str(Path.home() / ".cache")
-        except (RuntimeError, KeyError):  # what pathlib raises when no home folder can be found
+        except RuntimeError:  # what pathlib raises when no home folder can be found
             return None
     return Path(base) / "affordgrasp"
