@@ -37,10 +37,10 @@ from pathlib import Path
 for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
-from affordgrasp.batch import PipelineSpec, ViewItem, predict_view, predict_views  # noqa: E402
+from affordgrasp.batch.jobs import PipelineSpec, ViewItem, predict_view, predict_views  # noqa: E402
 from affordgrasp.datasets.builtin import build_builtin, load_builtin  # noqa: E402
-from affordgrasp.executors import Executor, LocalExecutor, ProcessExecutor, RayExecutor  # noqa: E402
-from affordgrasp.pipeline import Pipeline  # noqa: E402
+from affordgrasp.batch.executors import Executor, LocalExecutor, ProcessExecutor, RayExecutor  # noqa: E402
+from affordgrasp.pipeline.core import Pipeline  # noqa: E402
 
 OBJECTS = ("coffee_mug", "soccer_ball", "jenga_block", "lemon", "ketchup_bottle", "cereal_box", "rubber_duck",
            "soda_can", "book", "bread")

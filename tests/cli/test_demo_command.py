@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from affordgrasp.cli import app
-from affordgrasp.report.browser import check_report, find_chromium
+from tests.report.browser import check_report, find_chromium
 
 runner = CliRunner()
 

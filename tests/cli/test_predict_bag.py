@@ -22,10 +22,10 @@ runner = CliRunner()
 SCHEMA_JSON = json.loads(resources.files("affordgrasp").joinpath("data", "prediction.schema.json").read_text())
 CLOUDS, IMAGES = "/head/object/points", "/head/object/image"
 T0 = 1_710_000_000 * 10**9
-# (object, view index, frame, layout): organised or not, coordinate type, byte order, packed colour type.
-MESSAGES = [("mug", 0, "head_camera", dict(width=30, dtype="f4", bigendian=False, colour=7)),
-            ("lemon", 1, "wrist_camera", dict(width=None, dtype="f8", bigendian=True, colour=None)),
-            ("soccer_ball", 0, "head_camera", dict(width=None, dtype="f4", bigendian=True, colour=6))]
+# (object, view index, frame, layout): organised or not, coordinate type, byte order, packed color type.
+MESSAGES = [("mug", 0, "head_camera", dict(width=30, dtype="f4", bigendian=False, color=7)),
+            ("lemon", 1, "wrist_camera", dict(width=None, dtype="f8", bigendian=True, color=None)),
+            ("soccer_ball", 0, "head_camera", dict(width=None, dtype="f4", bigendian=True, color=6))]
 
 
 def _store(ros):
@@ -37,14 +37,14 @@ def _header(ts, ros, stamp_ns, frame_id):
     return ts.types["std_msgs/msg/Header"](**({"seq": 0} if ros == 1 else {}), stamp=stamp, frame_id=frame_id)
 
 
-def _cloud(ts, ros, points, colors, *, stamp_ns, frame_id, width, dtype, bigendian, colour, truncate=0):
+def _cloud(ts, ros, points, colors, *, stamp_ns, frame_id, width, dtype, bigendian, color, truncate=0):
     """PointCloud2 of x y z (NaN-padded rows of ``width``), 4 padding bytes, packed rgb when given."""
     width = len(points) if width is None else width
     height = -(-len(points) // width)
     order, size = (">" if bigendian else "<"), np.dtype(dtype).itemsize
     names, formats, offsets = ["x", "y", "z"], [order + dtype] * 3, [0, size, 2 * size]
     step = 3 * size + 4
-    if colour is not None:
+    if color is not None:
         names, formats, offsets, step = names + ["rgb"], formats + [order + "u4"], offsets + [step], step + 4
     table = np.zeros(height * width, dtype=np.dtype({"names": names, "formats": formats, "offsets": offsets,
                                                      "itemsize": step}))
@@ -52,7 +52,7 @@ def _cloud(ts, ros, points, colors, *, stamp_ns, frame_id, width, dtype, bigendi
     padded[:len(points)] = points
     for k, axis in enumerate("xyz"):
         table[axis] = padded[:, k]
-    if colour is not None:
+    if color is not None:
         rgb = np.zeros((height * width, 3), np.uint32)
         rgb[:len(points)] = colors
         table["rgb"] = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
@@ -60,8 +60,8 @@ def _cloud(ts, ros, points, colors, *, stamp_ns, frame_id, width, dtype, bigendi
     field = ts.types["sensor_msgs/msg/PointField"]
     datatype = {"f4": 7, "f8": 8}[dtype]
     fields = [field(name=n, offset=o, datatype=datatype, count=1) for n, o in zip("xyz", offsets)]
-    if colour is not None:
-        fields.append(field(name="rgb", offset=offsets[3], datatype=colour, count=1))
+    if color is not None:
+        fields.append(field(name="rgb", offset=offsets[3], datatype=color, count=1))
     return ts.types["sensor_msgs/msg/PointCloud2"](
         header=_header(ts, ros, stamp_ns, frame_id), height=height, width=width, fields=fields, is_bigendian=bigendian,
         point_step=step, row_step=width * step, data=data[:len(data) - truncate], is_dense=False)
@@ -229,11 +229,11 @@ def test_a_bag_with_nothing_to_predict_fails_and_writes_nothing(small_builtin, t
     with Writer2(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         connection = writer.add_connection(CLOUDS, "sensor_msgs/msg/PointCloud2", typestore=ts)
         message = _cloud(ts, 2, cloud, None, stamp_ns=T0, frame_id="cam", width=None, dtype="f4", bigendian=False,
-                         colour=None, truncate=1)
+                         color=None, truncate=1)
         writer.write(connection, T0, ts.serialize_cdr(message, message.__msgtype__))
         # Two points decode but cannot be modelled: the pipeline's error is a warning.
         message = _cloud(ts, 2, cloud[:2], None, stamp_ns=T0 + 1, frame_id="cam", width=None, dtype="f4",
-                         bigendian=False, colour=None)
+                         bigendian=False, color=None)
         writer.write(connection, T0 + 1, ts.serialize_cdr(message, message.__msgtype__))
     out = tmp_path / "grasps"
     result = runner.invoke(app, ["predict", "--bag", str(bag), "--cloud-topic", CLOUDS, "--out-bag", str(out)])

@@ -37,7 +37,7 @@ def truncate(path: Path, *, keep_fraction: float = 0.5) -> Path:
 
 
 def packed_rgb_float(rgb: np.ndarray) -> np.ndarray:
-    """PCL's packed colour: 0x00RRGGBB reinterpreted as float32, (n,) from (n, 3) uint8."""
+    """PCL's packed color: 0x00RRGGBB reinterpreted as float32, (n,) from (n, 3) uint8."""
     rgb = rgb.astype(np.uint32)
     return ((rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]).view(np.float32)
 
@@ -80,9 +80,9 @@ def write_washington_pcd(path: Path, points: np.ndarray, rgb: np.ndarray,
         f"POINTS {n}",
         "DATA ascii",
     ]
-    colours = packed_rgb_float(rgb)
+    colors = packed_rgb_float(rgb)
     rows = [" ".join([*(_f32(v) for v in p), _f32(c), str(int(x)), str(int(y))])
-            for p, c, (x, y) in zip(points, colours, im_xy)]
+            for p, c, (x, y) in zip(points, colors, im_xy)]
     path.write_text("\n".join(header + rows) + "\n", encoding="ascii")
     return path
 
@@ -112,9 +112,9 @@ def write_washington(root: Path, *, rng: np.random.Generator,
                     points = None
                     if with_pcd:
                         points = rng.uniform(-0.3, 1.2, (4, 3)).astype(np.float32)
-                        colours = rng.integers(0, 256, (4, 3), dtype=np.uint8)
+                        colors = rng.integers(0, 256, (4, 3), dtype=np.uint8)
                         im_xy = rng.integers(0, 640, (4, 2))
-                        write_washington_pcd(Path(f"{stem}.pcd"), points, colours, im_xy)
+                        write_washington_pcd(Path(f"{stem}.pcd"), points, colors, im_xy)
                     written.append(WashingtonFrame(category, instance, video, frame, rgb, depth,
                                                    mask, loc, points))
     return written
@@ -195,9 +195,9 @@ CORNELL_PCD_HEADER = (
 def write_cornell_cloud(path: Path, points_mm: np.ndarray, colors_rgb: np.ndarray,
                         index: np.ndarray) -> Path:
     """``pcdNNNN.txt`` as published: the header above, then ``x y z rgb index`` rows."""
-    colours = packed_rgb_float(colors_rgb)
+    colors = packed_rgb_float(colors_rgb)
     rows = [f"{_f32(x)} {_f32(y)} {_f32(z)} {_f32(c)} {int(i)}"
-            for (x, y, z), c, i in zip(points_mm, colours, index)]
+            for (x, y, z), c, i in zip(points_mm, colors, index)]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(CORNELL_PCD_HEADER.format(n=len(rows)) + "\n".join(rows) + "\n",
                     encoding="ascii")
@@ -244,9 +244,9 @@ def write_cornell(root: Path, *, rng: np.random.Generator,
         rgb = rng.integers(0, 256, (*image_shape, 3), dtype=np.uint8)
         write_png(folder / f"pcd{number:04d}r.png", rgb)
         points = rng.uniform(-700, 2000, (n_points, 3)).astype(np.float32)
-        colours = rng.integers(0, 256, (n_points, 3), dtype=np.uint8)
+        colors = rng.integers(0, 256, (n_points, 3), dtype=np.uint8)
         index = np.sort(rng.choice(image_shape[0] * image_shape[1], n_points, replace=False))
-        write_cornell_cloud(folder / f"pcd{number:04d}.txt", points, colours, index)
+        write_cornell_cloud(folder / f"pcd{number:04d}.txt", points, colors, index)
         pos = tuple(cornell_rectangle((float(rng.uniform(200, 400)), float(rng.uniform(150, 300))),
                                       float(rng.uniform(-1.5, 1.5)), float(rng.uniform(20, 60)),
                                       float(rng.uniform(10, 25))) for _ in range(3))
@@ -256,7 +256,7 @@ def write_cornell(root: Path, *, rng: np.random.Generator,
         write_rectangles(folder / f"pcd{number:04d}cpos.txt", pos, nan_rectangles=1)
         write_rectangles(folder / f"pcd{number:04d}cneg.txt", neg)
         object_id, label = objects[number]
-        written.append(CornellWritten(number, rgb, points, colours, index, pos, neg, object_id, label))
+        written.append(CornellWritten(number, rgb, points, colors, index, pos, neg, object_id, label))
     (root / "z.txt").write_text(
         "".join(f"{w.number:04d} {w.object_id} {w.object_label}\n" for w in written), encoding="ascii")
     return written

@@ -35,7 +35,7 @@ from affordgrasp.datasets.builtin import (
     load_builtin,
 )
 from affordgrasp.errors import CloudFormatError, DatasetError, InputError, UnknownLabelError
-from affordgrasp.io.preprocess import PreprocessOptions, preprocess
+from affordgrasp.preprocess import PreprocessOptions, preprocess
 
 SMALL = dict(views=2, elevations_deg=(30.0, 60.0), objects=["mug", "lemon"], resolution_scale=0.5, seed=3)
 
@@ -371,7 +371,7 @@ def test_pybullet_prints_nothing(tmp_path: Path) -> None:
 
 
 def test_a_process_pool_renders_the_same_bytes(small: BuiltinDataset, tmp_path: Path) -> None:
-    from affordgrasp.executors import ProcessExecutor
+    from affordgrasp.batch.executors import ProcessExecutor
 
     calls: list[tuple[int, int]] = []
     pooled = build_builtin(tmp_path / "pooled", **SMALL, executor=ProcessExecutor(2),

@@ -109,13 +109,13 @@ def test_bad_root_raises_naming_the_path(tmp_path: Path, make: str) -> None:
 
 
 @pytest.mark.parametrize("mode", ["P", "L", "CMYK", "RGBA"])
-def test_non_rgb_images_come_back_as_true_colours(tmp_path: Path, mode: str) -> None:
+def test_non_rgb_images_come_back_as_true_colors(tmp_path: Path, mode: str) -> None:
     from PIL import Image
 
     from affordgrasp.datasets.mit67 import Mit67Image
 
-    colour = (200, 10, 0)
-    image = Image.new("RGB", (4, 3), colour)
+    color = (200, 10, 0)
+    image = Image.new("RGB", (4, 3), color)
     stored = image.convert(mode, palette=Image.Palette.ADAPTIVE) if mode == "P" else image.convert(mode)
     path = tmp_path / ("pic.gif" if mode == "P" else "pic.png" if mode in ("L", "RGBA") else "pic.jpg")
     stored.save(path, quality=100) if mode == "CMYK" else stored.save(path)
@@ -124,4 +124,4 @@ def test_non_rgb_images_come_back_as_true_colours(tmp_path: Path, mode: str) -> 
     assert rgb.shape == (3, 4, 3) and rgb.dtype == np.uint8
     np.testing.assert_array_equal(rgb, expected)
     if mode != "L":  # greyscale has lost the hue; the others keep it
-        assert np.abs(rgb.astype(int) - colour).max() <= 8
+        assert np.abs(rgb.astype(int) - color).max() <= 8

@@ -213,5 +213,5 @@ def test_placed_pose_is_the_computed_placement(scene: TabletopScene) -> None:
         asset = next(a for a in catalogue() if a.name == name)
         placed = scene.place(asset, textured=False)
         scene.remove(placed)
-        np.testing.assert_allclose(placed.object2table, placement_pose(asset).object2table, atol=1e-9)
+        np.testing.assert_allclose(placed.obj2table, placement_pose(asset).obj2table, atol=1e-9)
         assert len(placed.body_ids) == len(asset.mesh_files)

@@ -264,8 +264,8 @@ def test_fit_camera_recovers_intrinsics_and_pose_from_a_written_cloud(tmp_path: 
     k = camera.intrinsics
     assert (k.width, k.height) == (640, 480)
     np.testing.assert_allclose([k.fx, k.fy, k.cx, k.cy], [TRUE_K.fx, TRUE_K.fy, TRUE_K.cx, TRUE_K.cy], atol=0.05)
-    np.testing.assert_allclose(camera.cloud2camera[:3, :3], CAMERA_TO_CLOUD.T, atol=1e-5)
-    np.testing.assert_allclose(camera.cloud2camera[:3, 3], -CAMERA_TO_CLOUD.T @ CAMERA_IN_CLOUD_M, atol=1e-5)
+    np.testing.assert_allclose(camera.cloud2cam[:3, :3], CAMERA_TO_CLOUD.T, atol=1e-5)
+    np.testing.assert_allclose(camera.cloud2cam[:3, 3], -CAMERA_TO_CLOUD.T @ CAMERA_IN_CLOUD_M, atol=1e-5)
     np.testing.assert_allclose(camera.project(cloud.points_m), np.column_stack([cols, rows]), atol=0.01)
 
 

@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from affordgrasp.errors import InputError
-from affordgrasp.evaluation.figures import (
+from affordgrasp.evaluation.thesis_figures import (
     PARALLEL_AXES,
     affordance_boxplots,
     annotated_posteriors,
@@ -22,7 +22,7 @@ from affordgrasp.evaluation.figures import (
     standardised_posteriors,
     true_affordance_probs,
 )
-from affordgrasp.evaluation.kb import AffordanceScore, KBEvaluation, ViewResult
+from affordgrasp.evaluation.knowledge import AffordanceScore, KBEvaluation, ViewResult
 from affordgrasp.evaluation.tables import (
     Table,
     affordance_table,

@@ -31,7 +31,7 @@ from affordgrasp.evaluation.grasps import (
     segment_object,
 )
 from affordgrasp.knowledge.kb import builtin_knowledge_base
-from affordgrasp.pipeline import Pipeline, PipelineOptions
+from affordgrasp.pipeline.core import Pipeline, PipelineOptions
 from tests.datasets.fixtures import CornellRect, cornell_rectangle, write_cornell_cloud, write_png, write_rectangles
 
 K = CameraIntrinsics(640, 480, 575.0, 575.0, 319.5, 239.5)
@@ -137,9 +137,9 @@ def write_scene(root: Path, number: int, scene: Scene | None, positives: Sequenc
     folder = root / f"{number // 100:02d}"
     image = np.full((K.height, K.width, 3), TABLE_RGB, dtype=np.uint8)
     if scene is not None:
-        colours = np.where(scene.on_object[:, None], BOX_RGB, TABLE_RGB).astype(np.uint8)
-        image[scene.rows, scene.cols] = colours
-        write_cornell_cloud(folder / f"pcd{number:04d}.txt", 1000.0 * scene.points_m, colours,
+        colors = np.where(scene.on_object[:, None], BOX_RGB, TABLE_RGB).astype(np.uint8)
+        image[scene.rows, scene.cols] = colors
+        write_cornell_cloud(folder / f"pcd{number:04d}.txt", 1000.0 * scene.points_m, colors,
                             scene.rows * K.width + scene.cols)
     write_png(folder / f"pcd{number:04d}r.png", image)
     write_rectangles(folder / f"pcd{number:04d}cpos.txt", tuple(positives))

@@ -47,7 +47,7 @@ def _pcd_header(fields: str, size: str, type_: str, points: int, data: str) -> b
 
 
 @pytest.mark.parametrize(("suffix", "encoding"), ENCODINGS)
-def test_round_trip_keeps_points_to_float32_and_colours_exactly(tmp_path, cloud, suffix, encoding):
+def test_round_trip_keeps_points_to_float32_and_colors_exactly(tmp_path, cloud, suffix, encoding):
     points, colors = cloud
     path = write_cloud(tmp_path / f"c{suffix}", points, colors_rgb=colors, encoding=encoding)
     back = read_cloud(path)
@@ -58,7 +58,7 @@ def test_round_trip_keeps_points_to_float32_and_colours_exactly(tmp_path, cloud,
 
 
 @pytest.mark.parametrize(("suffix", "encoding"), ENCODINGS)
-def test_round_trip_without_colours(tmp_path, cloud, suffix, encoding):
+def test_round_trip_without_colors(tmp_path, cloud, suffix, encoding):
     points, _ = cloud
     back = read_cloud(write_cloud(tmp_path / f"c{suffix}", points, encoding=encoding))
     np.testing.assert_array_equal(back.points_m, _as_float32(points))
@@ -87,7 +87,7 @@ def test_npy_round_trip_is_exact_for_float64(tmp_path, cloud):
     np.testing.assert_array_equal(back.colors_rgb, colors)
 
 
-def test_npz_with_and_without_colours(tmp_path, cloud):
+def test_npz_with_and_without_colors(tmp_path, cloud):
     points, colors = cloud
     np.savez(tmp_path / "a.npz", points=points, colors=colors, note=np.array([1]))
     np.savez(tmp_path / "b.npz", points=points.astype(np.float32))
@@ -97,7 +97,7 @@ def test_npz_with_and_without_colours(tmp_path, cloud):
     assert read_cloud(tmp_path / "b.npz").colors_rgb is None
 
 
-def test_xyz_text_with_comments_and_colours(tmp_path):
+def test_xyz_text_with_comments_and_colors(tmp_path):
     path = tmp_path / "scan.xyz"
     path.write_text("# exported scan\n0.1 0.2 0.3 255 0 10\n\n  -1e-3\t2.5 0  1 2 3  # trailing note\n")
     back = read_cloud(path)
@@ -132,7 +132,7 @@ def test_no_viewpoint_header_means_no_sensor_pose(tmp_path, cloud):
     assert read_cloud(write_cloud(tmp_path / "p.ply", cloud[0])).sensor2cloud is None
 
 
-# --------------------------------------------------------------------------- fields, colours, layout
+# --------------------------------------------------------------------------- fields, colors, layout
 
 
 def test_cornell_grasping_format(tmp_path):
@@ -171,7 +171,7 @@ def test_pcd_keeps_every_field(tmp_path, encoding):
     pc.save(tmp_path / "f.pcd", encoding=encoding)
     back = read_cloud(tmp_path / "f.pcd")
     np.testing.assert_array_equal(back.points_m, xyz)
-    if encoding != Encoding.ASCII:  # pypcd4's ASCII writer prints packed colours as 0.0000000000
+    if encoding != Encoding.ASCII:  # pypcd4's ASCII writer prints packed colors as 0.0000000000
         np.testing.assert_array_equal(back.colors_rgb, colors)
     assert set(back.fields) == {"normal_x", "normal_y", "normal_z", "label", "sig"}
     np.testing.assert_array_equal(back.fields["normal_y"], normals[:, 1])
@@ -184,7 +184,7 @@ def test_pcd_keeps_every_field(tmp_path, encoding):
         back.fields["new"] = label  # type: ignore[index]
 
 
-def test_pcd_colour_conventions(tmp_path):
+def test_pcd_color_conventions(tmp_path):
     # rgba as uint32 (alpha in the top byte); ASCII rgb as PCL writes it (the packed integer) or
     # as a float32 bit pattern, which other writers print.
     packed = np.array([0xFF102030, 0x00FFFFFF], dtype=np.uint32)
@@ -382,8 +382,8 @@ def test_damaged_numpy_files(tmp_path):
     _assert_format_error(tmp_path / "text.npy", "expected numeric array, got dtype <U1")
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     _assert_format_error(tmp_path / "obj.npy", "malformed")
-    np.save(tmp_path / "colour.npy", np.column_stack([np.zeros((2, 3)), [[1, 2, 300], [0, 0, 0]]]))
-    _assert_format_error(tmp_path / "colour.npy", "expected columns r g b as integers 0-255, got 300")
+    np.save(tmp_path / "color.npy", np.column_stack([np.zeros((2, 3)), [[1, 2, 300], [0, 0, 0]]]))
+    _assert_format_error(tmp_path / "color.npy", "expected columns r g b as integers 0-255, got 300")
     whole = (tmp_path / "four.npy").read_bytes()
     (tmp_path / "cut.npy").write_bytes(whole[:-20])
     _assert_format_error(tmp_path / "cut.npy", "malformed")
@@ -419,7 +419,7 @@ def test_write_rejects_bad_arguments(tmp_path, cloud):
     points, colors = cloud
     with pytest.raises(InputError, match=r"expected points as a numeric \(n, 3\) array, got shape \(5, 2\)"):
         write_cloud(tmp_path / "a.pcd", np.zeros((5, 2)))
-    with pytest.raises(InputError, match=r"expected colours as an \(257, 3\) uint8 array"):
+    with pytest.raises(InputError, match=r"expected colors as an \(257, 3\) uint8 array"):
         write_cloud(tmp_path / "a.pcd", points, colors_rgb=colors.astype(np.int64))
     with pytest.raises(InputError, match=r"expected encoding in \['binary', 'ascii'\] for .ply"):
         write_cloud(tmp_path / "a.ply", points, encoding="binary_compressed")

@@ -37,8 +37,8 @@ def test_unknown_labels_are_named():
         schema.check_labels("shape", ["box", "sphere"])
     with pytest.raises(UnknownLabelError, match="'to_fly'"):
         schema.check_labels("affordance", ["to_fly"])
-    with pytest.raises(UnknownLabelError, match="colour"):
-        schema.attribute("colour")
+    with pytest.raises(UnknownLabelError, match="color"):
+        schema.attribute("color")
     with pytest.raises(UnknownLabelError, match="nope"):
         builtin_schema("nope")
 

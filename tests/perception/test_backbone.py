@@ -60,7 +60,7 @@ def mug_crop(tmp_path_factory: pytest.TempPathFactory) -> NDArray[np.uint8]:
 
 
 class CountingBackbone:
-    """A cheap backbone that records every call: features are a crop's mean colour and size."""
+    """A cheap backbone that records every call: features are a crop's mean color and size."""
 
     def __init__(self, *, name: str = "counting-v1", with_head: bool = True, feature_dim: int = 4) -> None:
         self.name = name
@@ -276,11 +276,11 @@ def test_a_stack_of_images_counts_as_a_sequence(lite0: EfficientNetLite0, lite0_
 
 def test_input_keeps_the_whole_crop_centred_on_a_neutral_border() -> None:
     config = ImageNetInput()
-    colour = np.array([200, 30, 90], dtype=np.uint8)
-    wide = np.broadcast_to(colour, (40, 100, 3)).copy()
+    color = np.array([200, 30, 90], dtype=np.uint8)
+    wide = np.broadcast_to(color, (40, 100, 3)).copy()
     x = imagenet_input([wide], config)
     assert x.shape == (1, 3, 224, 224) and x.dtype == np.float32
-    expected = (colour / 255 - np.array(config.mean_rgb)) / np.array(config.std_rgb)
+    expected = (color / 255 - np.array(config.mean_rgb)) / np.array(config.std_rgb)
     # The longer side spans 196 px, the shorter 40 * 196 / 100 = 78 px, centred; the rest is 0.
     content = np.zeros((224, 224), dtype=bool)
     content[73:151, 14:210] = True

@@ -18,10 +18,10 @@ from affordgrasp.perception.training import extract_features, train_attribute_mo
 SCHEMA = default_schema()
 
 
-class ColourBackbone:
-    """A stand-in backbone: features are the mean colour; ImageNet says 'coffee mug' for red."""
+class ColorBackbone:
+    """A stand-in backbone: features are the mean color; ImageNet says 'coffee mug' for red."""
 
-    name = "colour/1"
+    name = "color/1"
     feature_dim = 3
     has_imagenet_head = True
 
@@ -49,9 +49,9 @@ def _labelled(tmp_path: Path):
     items = []
     for k in range(12):
         red = k % 2 == 0
-        colour = (200 + k, 30, 30) if red else (30, 30, 200 + k)
+        color = (200 + k, 30, 30) if red else (30, 30, 200 + k)
         path = tmp_path / f"{k}.png"
-        Image.fromarray(_image(colour)).save(path)
+        Image.fromarray(_image(color)).save(path)
         labels = {"shape": "cylinder" if red else "box", "category": "container" if red else "food",
                   "texture": "smooth"}
         items.append(LabelledImage(image_path=path, labels=labels, group=f"object{k // 2 + 6 * (k % 2)}", split="train"))
@@ -60,7 +60,7 @@ def _labelled(tmp_path: Path):
 
 def test_training_and_perception(tmp_path):
     items = _labelled(tmp_path)
-    backbone = ColourBackbone()
+    backbone = ColorBackbone()
     features, probs = extract_features(backbone, items, batch_size=5)
     assert features.shape == (12, 3) and probs.shape == (12, 1000) and backbone.calls == 3
     model = train_attribute_model(SCHEMA, items, features, backbone_name=backbone.name)
@@ -85,7 +85,7 @@ def test_training_and_perception(tmp_path):
 
 def test_perceiver_refuses_inconsistent_use(tmp_path):
     items = _labelled(tmp_path)
-    backbone = ColourBackbone()
+    backbone = ColorBackbone()
     features, _ = extract_features(backbone, items)
     model = train_attribute_model(SCHEMA, items, features, backbone_name="other/2")
     with pytest.raises(InputError, match="trained on"):

@@ -15,11 +15,11 @@ from affordgrasp.evaluation.synthetic import view_cloud
 from affordgrasp.geometry.hand import load_hand
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.geometry.triangulation import grasp_candidates
-from affordgrasp.io.preprocess import SupportPlane
+from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.knowledge.kb import KnowledgeBase, builtin_knowledge_base
 from affordgrasp.knowledge.schema import default_schema
 from affordgrasp.perception.perceiver import PerceptionOptions
-from affordgrasp.pipeline import Pipeline, PipelineOptions, PredictionResult, constrained_grasps, fit_cloud
+from affordgrasp.pipeline.core import Pipeline, PipelineOptions, PredictionResult, constrained_grasps, fit_cloud
 
 SCHEMA_JSON = json.loads(resources.files("affordgrasp").joinpath("data", "prediction.schema.json").read_text())
 # A cup-sized cylinder standing on a table 0.6 m in front of an OpenCV camera looking down 45 degrees.
@@ -154,7 +154,7 @@ def test_reconsidering_a_result_in_another_room_equals_predicting_there(cup):
 
 def test_inputs_the_perceiver_cannot_use_fail_before_the_fit(monkeypatch, cup):
     points, _ = cup
-    monkeypatch.setattr("affordgrasp.pipeline.fit_cloud", lambda *a, **k: pytest.fail("the fit ran"))
+    monkeypatch.setattr("affordgrasp.pipeline.core.fit_cloud", lambda *a, **k: pytest.fail("the fit ran"))
     scene = np.zeros((64, 64, 3), dtype=np.uint8)
     options = PipelineOptions(perception=PerceptionOptions(use_label_free=False))
     with pytest.raises(InputError, match="use_label_free=True to read a scene image"):
@@ -193,7 +193,7 @@ def test_sparse_clouds_still_get_regions_for_every_affordance():
 
 def test_scoring_and_pipeline_settings_are_checked():
     from affordgrasp.errors import UnknownLabelError
-    from affordgrasp.pipeline import PipelineOptions, ScoringOptions
+    from affordgrasp.pipeline.core import PipelineOptions, ScoringOptions
 
     with pytest.raises(InputError, match="infeasible_factor"):
         ScoringOptions(infeasible_factor=1.5)

@@ -14,6 +14,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.errors import InputError
+from tests.report.browser import check_report, find_chromium
 from affordgrasp.report import (
     Mesh,
     ReportObject,
@@ -21,8 +22,6 @@ from affordgrasp.report import (
     ReportRegion,
     ReportTable,
     annotated_value,
-    check_report,
-    find_chromium,
     object_figure,
     object_png,
     write_png,

@@ -29,7 +29,7 @@ def demo_command(
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
 ) -> None:
     """Train what needs training, run the pipeline on the held-out objects, write demo-report/index.html."""
-    from affordgrasp.demo import REPORT_ELEVATION_DEG, run_demo
+    from affordgrasp.evaluation.demo import REPORT_ELEVATION_DEG, run_demo
 
     with reported_errors():
         dataset = built_dataset(data, seed)

@@ -35,7 +35,7 @@ class GraspData(str, enum.Enum):
 def _pipeline() -> Any:
     """The pipeline with the built-in knowledge base, reading metres (the clouds are read so)."""
     from affordgrasp.knowledge.kb import builtin_knowledge_base
-    from affordgrasp.pipeline import Pipeline, PipelineOptions
+    from affordgrasp.pipeline.core import Pipeline, PipelineOptions
 
     defaults = PipelineOptions()
     options = dataclasses.replace(defaults, preprocess=dataclasses.replace(defaults.preprocess, units="m"))

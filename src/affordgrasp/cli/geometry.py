@@ -15,8 +15,8 @@ from affordgrasp.cli._common import console, print_json, reported_errors
 from affordgrasp.errors import InputError
 from affordgrasp.io.clouds import UNIT_TO_METRES, Cloud, read_cloud
 from affordgrasp.io.files import atomic_write_bytes
-from affordgrasp.io.preprocess import PreprocessOptions
-from affordgrasp.pipeline import FittedCloud, fit_cloud, plan_grasps
+from affordgrasp.preprocess import PreprocessOptions
+from affordgrasp.pipeline.core import FittedCloud, fit_cloud, plan_grasps
 
 
 class Units(str, enum.Enum):

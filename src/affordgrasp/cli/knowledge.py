@@ -53,7 +53,7 @@ class ReasonerName(str, enum.Enum):
 
 
 class ExecutorName(str, enum.Enum):
-    """Where per-item batch work runs (:mod:`affordgrasp.executors`)."""
+    """Where per-item batch work runs (:mod:`affordgrasp.batch.executors`)."""
 
     local = "local"
     process = "process"
@@ -68,7 +68,7 @@ _RAY_ADDRESS = typer.Option(None, "--ray-address", metavar="ADDR",
 
 
 def _executor(name: ExecutorName, workers: int | None, ray_address: str | None) -> Any:
-    from affordgrasp.executors import make_executor
+    from affordgrasp.batch.executors import make_executor
 
     return make_executor(name.value, workers=workers, ray_address=ray_address)
 
@@ -100,7 +100,7 @@ def train_attributes(
     json_output: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Train one calibrated head per attribute on frozen backbone features; save a versioned model."""
-    from affordgrasp.batch import BackboneSpec, image_features
+    from affordgrasp.batch.jobs import BackboneSpec, image_features
     from affordgrasp.datasets.labelled import labelled_images
     from affordgrasp.perception.training import train_attribute_model
 
@@ -296,10 +296,10 @@ def evaluate_kb_command(
     Built-in: its annotated test objects are held out.
     Washington RGB-D Object: instance 1 of every category is held out, without superquadric fits.
     """
-    from affordgrasp.batch import BackboneSpec, image_features
+    from affordgrasp.batch.jobs import BackboneSpec, image_features
     from affordgrasp.cli.demo import built_dataset
     from affordgrasp.datasets.labelled import labelled_images
-    from affordgrasp.evaluation.kb import (
+    from affordgrasp.evaluation.knowledge import (
         THESIS_AFFORDANCE_ACCURACY,
         THESIS_ATTRIBUTE_ACCURACY,
         evaluate_kb,

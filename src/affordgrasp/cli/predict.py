@@ -41,7 +41,7 @@ def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerN
     from affordgrasp.knowledge.kb import builtin_knowledge_base
     from affordgrasp.knowledge.store import load_kb
     from affordgrasp.perception.heads import AttributeModel
-    from affordgrasp.pipeline import Pipeline, PipelineOptions
+    from affordgrasp.pipeline.core import Pipeline, PipelineOptions
 
     kb = builtin_knowledge_base() if kb_path is None else load_kb(kb_path)
     model = None if model_path is None else AttributeModel.load(model_path)
@@ -130,7 +130,7 @@ def predict_command(
                 raise InputError("expected --cloud-topic TOPIC with --bag, got none")
         ros_version = _out_bag_version(out_bag, ros, storage)
         if batch is not None:
-            from affordgrasp.batch import PipelineSpec
+            from affordgrasp.batch.jobs import PipelineSpec
 
             spec = PipelineSpec(kb_path=kb_path, model_path=model_path, reasoner=reasoner.value, hand=hand)
             _batch(spec, _executor(executor, workers, ray_address), batch, out, room, seed, json_output)
@@ -155,7 +155,7 @@ def predict_command(
 
 
 def _plane(text: str | None) -> Any:
-    from affordgrasp.io.preprocess import SupportPlane
+    from affordgrasp.geometry.plane import SupportPlane
 
     if text is None:
         return None
@@ -196,7 +196,7 @@ def _print(payload: dict[str, Any]) -> None:
 
 def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | None, seed: int,
            json_output: bool) -> None:
-    from affordgrasp.batch import predict_views
+    from affordgrasp.batch.jobs import predict_views
 
     with progress_bar() as progress:
         task = progress.add_task("predicting", total=None)
@@ -239,7 +239,7 @@ def _out_bag_version(out_bag: Path | None, ros: RosVersion | None, storage: Stor
 def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None, out_bag: Path | None,
          ros_version: int | None, storage: str, room: str | None, viewpoint: np.ndarray, plane: Any,
          up: np.ndarray | None, seed: int, json_output: bool) -> None:
-    from affordgrasp.io.bags import read_bag, write_result_bag
+    from affordgrasp.ros.bags import read_bag, write_result_bag
     from affordgrasp.perception.sources import check_room
 
     check_room(pipeline.kb.schema, room)  # once, before any message is read

@@ -12,7 +12,7 @@ The table ``affordgrasp/data/builtin_objects.csv`` has one row per object. Its c
 ``texture_file``
     Optional image applied to the parts whose ``.mtl`` names no texture that exists.
 ``rgba``
-    Colour ``r g b a`` (0-1) of parts that end up with no texture at all.
+    Color ``r g b a`` (0-1) of parts that end up with no texture at all.
 ``scale``
     Metres per mesh unit, one value or ``sx sy sz``: 0.01 for scans stored in centimetres, 1 for
     meshes in metres, and for meshes with no physical unit the factor that gives the object a
@@ -155,21 +155,21 @@ class ObjectAnnotation:
 
 @dataclass(frozen=True)
 class MeshPart:
-    """One mesh file of an object and how it is coloured.
+    """One mesh file of an object and how it is colored.
 
     Attributes
     ----------
     mesh_path
         The OBJ file.
     texture_path
-        Image to apply explicitly, or None (the ``.mtl`` texture, or the plain colour, applies).
-    colour_rgba
-        Plain colour for a part with no texture at all, else None.
+        Image to apply explicitly, or None (the ``.mtl`` texture, or the plain color, applies).
+    color_rgba
+        Plain color for a part with no texture at all, else None.
     """
 
     mesh_path: Path
     texture_path: Path | None
-    colour_rgba: tuple[float, float, float, float] | None
+    color_rgba: tuple[float, float, float, float] | None
 
 
 @dataclass(frozen=True)
@@ -185,7 +185,7 @@ class ObjectAsset:
     texture_file
         Texture path relative to the module's folder, or None.
     rgba
-        Colour of untextured parts, RGBA in [0, 1].
+        Color of untextured parts, RGBA in [0, 1].
     scale
         (sx, sy, sz), metres per mesh unit.
     up_axis
@@ -213,7 +213,7 @@ class ObjectAsset:
         return _UP_ROTATIONS[self.up_axis].copy()
 
     def parts(self) -> tuple[MeshPart, ...]:
-        """The mesh files, located on disk, with their colouring."""
+        """The mesh files, located on disk, with their coloring."""
         root = package_dir(self.module, self.package)
         texture = root / self.texture_file if self.texture_file else None
         parts = []
@@ -245,7 +245,7 @@ class Placement:
 
     Attributes
     ----------
-    object2table
+    obj2table
         (4, 4) float: pose of the scaled mesh frame in the table frame.
     height_m
         Height of the object's top above the table, metres.
@@ -253,7 +253,7 @@ class Placement:
         Radius of the bounding sphere about the bounding box's centre, metres.
     """
 
-    object2table: NDArray[np.float64]
+    obj2table: NDArray[np.float64]
     height_m: float
     radius_m: float
 
@@ -397,10 +397,10 @@ def _placement(asset: ObjectAsset) -> tuple[Placement, trimesh.Trimesh]:
     used = np.concatenate([m.vertices[np.unique(m.faces)] for m in parts])
     lower, upper = used.min(axis=0), used.max(axis=0)
     translation = np.array([-(lower[0] + upper[0]) / 2, -(lower[1] + upper[1]) / 2, -lower[2]])
-    object2table = np.eye(4)
-    object2table[:3, :3] = asset.up_rotation
-    object2table[:3, 3] = translation
-    placement = Placement(object2table=object2table, height_m=float(upper[2] - lower[2]),
+    obj2table = np.eye(4)
+    obj2table[:3, :3] = asset.up_rotation
+    obj2table[:3, 3] = translation
+    placement = Placement(obj2table=obj2table, height_m=float(upper[2] - lower[2]),
                           radius_m=float(np.linalg.norm(upper - lower) / 2))
     mesh = trimesh.util.concatenate([trimesh.Trimesh(m.vertices + translation, m.faces, process=False)
                                      for m in parts])

@@ -100,7 +100,7 @@ def load_image_array(path: Path, *, mode: str | None = None) -> np.ndarray:
     ----------
     mode
         A Pillow mode to convert to (``"RGB"`` turns palette, greyscale, CMYK and alpha images
-        into (h, w, 3) colours), or None to keep the pixels as stored.
+        into (h, w, 3) colors), or None to keep the pixels as stored.
 
     Returns
     -------

@@ -12,7 +12,7 @@ Frames and conventions
   OpenGL ones (camera looking down -z, column-major lists); they are built here from the OpenCV
   pose and intrinsics, never the other way round.
 
-Camera: the intrinsics default to the Microsoft Kinect v1 / PrimeSense colour-depth numbers that
+Camera: the intrinsics default to the Microsoft Kinect v1 / PrimeSense color-depth numbers that
 ROS's ``openni`` driver and the TUM RGB-D benchmark use (640 x 480, fx = fy = 525 px,
 cx = 319.5, cy = 239.5), the class of camera the Washington RGB-D Object data set was recorded
 with.
@@ -258,7 +258,7 @@ class RenderSettings:
     table_half_extent_m
         Half the side of the square table top, metres.
     table_rgba
-        Table colour, RGBA in [0, 1].
+        Table color, RGBA in [0, 1].
     light_direction
         Direction towards the light in the table frame (fixed while the camera moves, as with a
         turntable under room lights).
@@ -316,7 +316,7 @@ class PlacedObject:
     ----------
     body_ids
         PyBullet bodies of its parts (the segmentation ids of its pixels).
-    object2table
+    obj2table
         (4, 4) float: pose of the mesh frame in the table frame, read back from PyBullet; the
         mesh vertices are scaled by the asset's scale before this pose applies.
     height_m
@@ -328,7 +328,7 @@ class PlacedObject:
     """
 
     body_ids: tuple[int, ...]
-    object2table: NDArray[np.float64]
+    obj2table: NDArray[np.float64]
     height_m: float
     radius_m: float
     centre_table: NDArray[np.float64]
@@ -522,20 +522,20 @@ class TabletopScene:
         """Stand ``asset`` upright on the table, its bounding box centred on the z axis.
 
         Each mesh part becomes a static body (no collision shape) posed by the visual mesh's own
-        bounds, so the rendered surface is exactly the asset's mesh under ``object2table``.
+        bounds, so the rendered surface is exactly the asset's mesh under ``obj2table``.
         ``textured=False`` skips loading texture images (geometry checks do not need them).
         """
         from affordgrasp.datasets._assets import placement_pose
 
         pose = placement_pose(asset)
-        quat = _rotation_to_quat(pose.object2table[:3, :3])
-        position = pose.object2table[:3, 3].tolist()
+        quat = _rotation_to_quat(pose.obj2table[:3, :3])
+        position = pose.obj2table[:3, 3].tolist()
         body_ids = []
         with _silenced_stdio():
             for part in asset.parts():
                 kwargs: dict[str, object] = {}
-                if part.colour_rgba is not None:
-                    kwargs["rgbaColor"] = list(part.colour_rgba)
+                if part.color_rgba is not None:
+                    kwargs["rgbaColor"] = list(part.color_rgba)
                 visual = self._p.createVisualShape(
                     self._p.GEOM_MESH, fileName=str(part.mesh_path), meshScale=list(asset.scale),
                     physicsClientId=self._client, **kwargs)
@@ -550,8 +550,8 @@ class TabletopScene:
                 with _silenced_stdio():
                     self._p.changeVisualShape(body, -1, textureUniqueId=texture, physicsClientId=self._client)
         pos, orn = self._p.getBasePositionAndOrientation(body_ids[0], physicsClientId=self._client)
-        object2table = _pose_matrix(pos, orn)
-        return PlacedObject(body_ids=tuple(body_ids), object2table=object2table, height_m=pose.height_m,
+        obj2table = _pose_matrix(pos, orn)
+        return PlacedObject(body_ids=tuple(body_ids), obj2table=obj2table, height_m=pose.height_m,
                             radius_m=pose.radius_m, centre_table=np.array([0.0, 0.0, pose.height_m / 2.0]))
 
     def remove(self, placed: PlacedObject) -> None:

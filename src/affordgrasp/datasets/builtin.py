@@ -20,12 +20,12 @@ On-disk layout
         <object>_e<elev>_<k>_depthcrop.npy  (h, w) float32 depth of the crop, metres along the
                                             optical axis, 0 = no reading
         <object>_e<elev>_<k>_cloud.ply      the object's points, float32 metres, camera frame
-                                            (OpenCV: x right, y down, z forward), RGB colours
+                                            (OpenCV: x right, y down, z forward), RGB colors
         <object>_e<elev>_<k>_view.json      the view's record (written last for the view)
 
 ``<elev>`` is the elevation in degrees, ``<k>`` the azimuth index (two digits). ``index.json``
 holds ``build`` (the parameters, package versions and camera), ``objects`` (per object: its
-source package and files, licence, annotations and ``object2table``, the 4 x 4 pose of the scaled
+source package and files, licence, annotations and ``obj2table``, the 4 x 4 pose of the scaled
 mesh on the table) and ``views`` (per view: object, ``elevation_deg``, ``azimuth_deg``,
 ``view_index``, ``files`` relative to the root, ``crop`` ``[u0, v0, width, height]`` in the
 full camera image, ``intrinsics`` of the crop, ``cam2table`` and ``n_points``).
@@ -39,7 +39,7 @@ Reading::
 
     dataset = load_builtin("affordgrasp-data/builtin")
     for view in dataset.views_in_split("train"):
-        cloud = view.load_cloud(frame="table")   # (n, 3) metres + colours
+        cloud = view.load_cloud(frame="table")   # (n, 3) metres + colors
         rgb, mask = view.load_rgb(), view.load_mask()
 
 Every file is written to a temporary file in its directory and renamed into place, so a file is
@@ -80,7 +80,7 @@ from affordgrasp.datasets._render import (
 from affordgrasp.errors import CloudFormatError, DatasetError, InputError, UnknownLabelError
 from affordgrasp.io.clouds import Cloud, read_cloud, write_cloud
 from affordgrasp.io.files import atomic_write_bytes
-from affordgrasp.io.preprocess import SupportPlane
+from affordgrasp.geometry.plane import SupportPlane
 
 __all__ = [
     "FORMAT",
@@ -137,7 +137,7 @@ class BuiltinObject:
         The PyPI distribution, its module folder and the mesh paths inside it.
     source, licence, licence_note
         Provenance and licence as the package states it.
-    object2table
+    obj2table
         (4, 4) float: pose of the scaled mesh in the table frame (metres).
     """
 
@@ -149,7 +149,7 @@ class BuiltinObject:
     source: str
     licence: str
     licence_note: str
-    object2table: NDArray[np.float64]
+    obj2table: NDArray[np.float64]
 
     def mesh(self) -> Any:
         """The object's surface in the table frame as a ``trimesh.Trimesh`` (metres), read from
@@ -220,7 +220,7 @@ class BuiltinView:
         return depth
 
     def load_cloud(self, *, frame: str = "camera") -> Cloud:
-        """The object's points with colours, in the ``"camera"`` or ``"table"`` frame.
+        """The object's points with colors, in the ``"camera"`` or ``"table"`` frame.
 
         Returns an :class:`~affordgrasp.io.clouds.Cloud` whose ``points_m`` are (n, 3) metres and
         whose ``sensor2cloud`` is the camera pose in that frame (identity for ``"camera"``,
@@ -237,7 +237,7 @@ class BuiltinView:
                      sensor2cloud=pose)
 
     def load_scene_cloud(self) -> Cloud:
-        """Every pixel of the crop with a depth reading, with its colour, in the camera frame: the
+        """Every pixel of the crop with a depth reading, with its color, in the camera frame: the
         object and the table around it, as a robot's camera sees the object's box (the
         ``load_cloud`` points are the object's pixels of it)."""
         from affordgrasp.datasets._render import backproject
@@ -515,7 +515,7 @@ class _ObjectJob:
 
 
 def _object_entry(asset: ObjectAsset) -> dict[str, Any]:
-    return {**asset.to_dict(), "object2table": placement_pose(asset).object2table.tolist()}
+    return {**asset.to_dict(), "obj2table": placement_pose(asset).obj2table.tolist()}
 
 
 def build_builtin(
@@ -554,7 +554,7 @@ def build_builtin(
         Called as ``progress(done, total)`` in views: after each view, or after each object
         with an executor.
     executor
-        An :mod:`affordgrasp.executors` executor that renders the objects in parallel, one
+        An :mod:`affordgrasp.batch.executors` executor that renders the objects in parallel, one
         PyBullet scene per worker; None renders them here, one after the other. The files do
         not depend on it.
 
@@ -650,12 +650,12 @@ def _render_view(scene: Any, placed: Any, asset: ObjectAsset, root: Path, stem: 
     mask = image.object_mask[v0:v1, u0:u1]
     depth = noise.measure(image.depth_m[v0:v1, u0:u1], crop, rng=rng)
     points_cam = backproject(depth, mask, crop)
-    colours = rgb[mask & (depth > 0)]
+    colors = rgb[mask & (depth > 0)]
     files = _view_files(asset.name, stem)
     _write_bytes(root / files["rgb"], _png_bytes(rgb))
     _write_bytes(root / files["mask"], _png_bytes(mask.astype(np.uint8) * 255))
     _write_bytes(root / files["depth"], _npy_bytes(depth))
-    write_cloud(root / files["cloud"], points_cam, colors_rgb=np.ascontiguousarray(colours))
+    write_cloud(root / files["cloud"], points_cam, colors_rgb=np.ascontiguousarray(colors))
     return {
         "object": asset.name, "elevation_deg": elevation_deg, "azimuth_deg": azimuth_deg,
         "view_index": view_index, "files": files, "crop": [u0, v0, u1 - u0, v1 - v0],
@@ -694,7 +694,7 @@ def _parse_index(root: Path) -> tuple[Mapping[str, Any], dict[str, BuiltinObject
                 package=obj["package"],
                 module=obj["module"], mesh_files=tuple(obj["mesh_files"]), source=obj["source"],
                 licence=obj["licence"], licence_note=obj["licence_note"],
-                object2table=_readonly(obj["object2table"], (4, 4), f"object2table of {name}"))
+                obj2table=_readonly(obj["obj2table"], (4, 4), f"obj2table of {name}"))
         views = []
         for record in index["views"]:
             name = record["object"]

@@ -314,25 +314,25 @@ class PinholeCamera:
     ----------
     intrinsics
         Focal lengths and principal point, pixels (OpenCV convention, no skew, no distortion).
-    cloud2camera
+    cloud2cam
         (4, 4) float: rigid transform from the cloud's frame to the camera's (OpenCV: x right,
-        y down, z forward), ``p_camera = cloud2camera[:3, :3] @ p_cloud + cloud2camera[:3, 3]``,
+        y down, z forward), ``p_cam = cloud2cam[:3, :3] @ p_cloud + cloud2cam[:3, 3]``,
         translation in metres.
     """
 
     intrinsics: CameraIntrinsics
-    cloud2camera: NDArray[np.float64]
+    cloud2cam: NDArray[np.float64]
 
     def __post_init__(self) -> None:
-        pose = np.array(self.cloud2camera, dtype=np.float64)
+        pose = np.array(self.cloud2cam, dtype=np.float64)
         if pose.shape != (4, 4):
-            raise InputError(f"expected cloud2camera as a (4, 4) transform, got shape {pose.shape}")
+            raise InputError(f"expected cloud2cam as a (4, 4) transform, got shape {pose.shape}")
         pose.setflags(write=False)
-        object.__setattr__(self, "cloud2camera", pose)
+        object.__setattr__(self, "cloud2cam", pose)
 
     def to_camera(self, points_m: ArrayLike) -> NDArray[np.float64]:
         """(n, 3) points of the cloud frame in the camera frame, metres."""
-        return transform_points(self.cloud2camera, np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        return transform_points(self.cloud2cam, np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
 
     def project(self, points_m: ArrayLike) -> NDArray[np.float64]:
         """(n, 2) pixels (x, y) of (n, 3) cloud-frame points; all must be in front of the camera."""

@@ -6,7 +6,7 @@ For every image of the data set (Jiang, Moseson and Saxena, ICRA 2011):
    (:func:`~affordgrasp.evaluation.cornell_metric.fit_camera`); its centre is the viewpoint.
 2. *Segmentation*, geometry only (:func:`segment_object`): the cloud shows the whole scene,
    one object on a table. The table is the support plane the pipeline's pre-processing finds
-   (RANSAC, :func:`affordgrasp.io.preprocess.preprocess`); of the points between
+   (RANSAC, :func:`affordgrasp.preprocess.steps.preprocess`); of the points between
    ``min_height_m`` and ``max_height_m`` above it, the largest Euclidean cluster (occupied
    cells of a ``cluster_voxel_m`` grid linked within ``link_radius_m``, connected components
    of that graph) is the object. The labelled rectangles are not used.
@@ -60,8 +60,9 @@ from affordgrasp.evaluation.cornell_metric import (
 )
 from affordgrasp.evaluation.tables import MISSING, Table, format_percent
 from affordgrasp.geometry.triangulation import close_pairs
-from affordgrasp.io.preprocess import PreprocessOptions, SupportPlane, preprocess
-from affordgrasp.pipeline import Pipeline, RankedRegion
+from affordgrasp.geometry.plane import SupportPlane
+from affordgrasp.preprocess import PreprocessOptions, preprocess
+from affordgrasp.pipeline.core import Pipeline, RankedRegion
 
 __all__ = [
     "STAGES",
@@ -98,7 +99,7 @@ class SegmentationOptions:
         Half-width of the band around a RANSAC plane holding its inliers, metres.
     ransac_iterations, ransac_score_points
         Plane hypotheses, and the most points that score them (as in
-        :class:`~affordgrasp.io.preprocess.PreprocessOptions`).
+        :class:`~affordgrasp.preprocess.steps.PreprocessOptions`).
     min_plane_fraction
         Least share of the scene's points the table must hold.
     min_viewpoint_side_fraction
@@ -408,9 +409,9 @@ def _score_image(sample: CornellSample, pipeline: Pipeline, options: GraspEvalua
         segment = segment_object(cloud.points_m, viewpoint_m=viewpoint, options=options.segmentation, rng=rng)
     except AffordGraspError as exc:
         return failed("segmentation", str(exc))
-    colours = None if cloud.colors_rgb is None else cloud.colors_rgb[segment.indices]
+    colors = None if cloud.colors_rgb is None else cloud.colors_rgb[segment.indices]
     try:
-        result = pipeline.predict(cloud.points_m[segment.indices], colors_rgb=colours, viewpoint=viewpoint,
+        result = pipeline.predict(cloud.points_m[segment.indices], colors_rgb=colors, viewpoint=viewpoint,
                                   support_plane=segment.support_plane, frame_id=FRAME_ID,
                                   name=f"pcd{sample.number:04d}", rng=rng)
     except AffordGraspError as exc:
@@ -448,7 +449,7 @@ def _score_image(sample: CornellSample, pipeline: Pipeline, options: GraspEvalua
 
 def _camera_centre(camera: PinholeCamera) -> NDArray[np.float64]:
     """(3,) the camera's centre in the cloud frame, metres."""
-    rotation, translation = camera.cloud2camera[:3, :3], camera.cloud2camera[:3, 3]
+    rotation, translation = camera.cloud2cam[:3, :3], camera.cloud2cam[:3, 3]
     return -rotation.T @ translation
 
 

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from affordgrasp.evaluation.figures import (
+from affordgrasp.evaluation.thesis_figures import (
     affordance_boxplots,
     confusion_matrices,
     parallel_coordinates,
     posterior_boxplots,
 )
-from affordgrasp.evaluation.kb import KBEvaluation
+from affordgrasp.evaluation.knowledge import KBEvaluation
 from affordgrasp.evaluation.tables import affordance_table, attribute_table, write_table, zero_shot_table
 
 __all__ = ["write_kb_outputs"]

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from affordgrasp.errors import InputError
-from affordgrasp.evaluation.kb import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
+from affordgrasp.evaluation.knowledge import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
 from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.report.model import ReportTable as Table
 

@@ -43,7 +43,7 @@ from scipy.spatial.transform import Rotation
 from affordgrasp.errors import FitError, InputError, UnitsError
 from affordgrasp.geometry._sqmath import LogTerms, log_inside_outside, log_terms, unit_normals
 from affordgrasp.geometry.superquadric import LIMITS, Superquadric
-from affordgrasp.io.preprocess import PreprocessOptions, check_cloud
+from affordgrasp._checks import MAX_EXTENT_M, check_cloud
 
 __all__ = ["FitOptions", "SuperquadricFit", "SuperquadricFitter", "fit_superquadric"]
 
@@ -188,7 +188,7 @@ class FitOptions:
     support_weight: float = 1.0
     visibility_weight: float = 1.0
     visibility_spacings: float = 2.0
-    max_extent_m: float = PreprocessOptions.max_extent_m
+    max_extent_m: float = MAX_EXTENT_M
 
     def __post_init__(self) -> None:
         if self.refine_distance not in ("auto", "algebraic", "euclidean"):

@@ -6,16 +6,16 @@ Formats read by :func:`read_cloud` (chosen by file extension, case-insensitive):
     PCL's Point Cloud Data v0.7, ``ascii``, ``binary`` or ``binary_compressed``. The header is
     parsed and binary payloads are decoded by pypcd4. ASCII rows are read with numpy, which
     accepts any run of blanks between columns (pypcd4 wants exactly one space). Every field is
-    kept; ``rgb`` / ``rgba`` are unpacked to colours (PCL packing ``0xAARRGGBB``). In ASCII files
-    a colour token is read as PCL writes it, the packed 32-bit integer in decimal; a token that
+    kept; ``rgb`` / ``rgba`` are unpacked to colors (PCL packing ``0xAARRGGBB``). In ASCII files
+    a color token is read as PCL writes it, the packed 32-bit integer in decimal; a token that
     is not such an integer is taken as the float32 bit pattern, as some other writers store it.
     ``VIEWPOINT`` (``tx ty tz qw qx qy qz``, the sensor pose in the cloud frame) becomes
     :attr:`Cloud.sensor2cloud`.
 ``.ply``
-    Stanford PLY, ascii or binary, read by plyfile: the ``vertex`` element's ``x y z``, colours
+    Stanford PLY, ascii or binary, read by plyfile: the ``vertex`` element's ``x y z``, colors
     from ``red green blue`` (integers 0-255), every other vertex property as a field.
 ``.npy``
-    An ``(n, 3)`` array ``x y z`` or ``(n, 6)`` array ``x y z r g b`` (colours integral, 0-255).
+    An ``(n, 3)`` array ``x y z`` or ``(n, 6)`` array ``x y z r g b`` (colors integral, 0-255).
 ``.npz``
     Key ``points`` ``(n, 3)`` and optional key ``colors`` ``(n, 3)``; other keys are ignored.
 ``.xyz`` / ``.txt``
@@ -76,11 +76,11 @@ _PCD_KEYS = frozenset(
     {"VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA"}
 )
 _PCD_REQUIRED = ("FIELDS", "SIZE", "TYPE", "WIDTH", "POINTS", "DATA")
-_PCD_COLOUR_FIELDS = ("rgb", "rgba")
+_PCD_COLOR_FIELDS = ("rgb", "rgba")
 # pypcd4 renames padding fields ("_") to a random name with this prefix.
 _PCD_PADDING_PREFIX = "#$%&~~"
 _XYZ = ("x", "y", "z")
-_PLY_COLOURS = ("red", "green", "blue")
+_PLY_COLORS = ("red", "green", "blue")
 _UINT32_LIMIT = 2.0**32
 # First line of a text file that is neither blank nor a comment.
 _FIRST_CONTENT_LINE = re.compile(rb"^[ \t]*([^#\s][^\r\n]*)", re.MULTILINE)
@@ -99,7 +99,7 @@ class Cloud:
         (n, 3) float64, metres, the file's frame and point order. Non-finite points are kept
         (organised clouds mark missing depth with NaN).
     colors_rgb
-        (n, 3) uint8, 0-255, or None when the file has no colours.
+        (n, 3) uint8, 0-255, or None when the file has no colors.
     fields
         Every other per-point field by name (e.g. ``'index'``, ``'intensity'``, ``'normal_x'``),
         as stored: (n,) arrays, or (n, count) for multi-valued PCD fields. Read-only.
@@ -132,7 +132,7 @@ class Cloud:
             colors = np.array(self.colors_rgb)
             if colors.shape != (n, 3) or colors.dtype != np.uint8:
                 raise InputError(
-                    f"expected colours as an ({n}, 3) uint8 array, got shape {colors.shape} {colors.dtype}"
+                    f"expected colors as an ({n}, 3) uint8 array, got shape {colors.shape} {colors.dtype}"
                 )
             colors.setflags(write=False)
         fields = {}
@@ -268,8 +268,8 @@ def _parse_pcd(raw: bytes, path: Path) -> _Raw:
             values = np.array(table[name])
         else:
             values = np.column_stack([table[f"{name}__{i:04d}"] for i in range(count)])
-        if name in _PCD_COLOUR_FIELDS:
-            values = _ascii_colour_to_packed(values) if ascii_data else values
+        if name in _PCD_COLOR_FIELDS:
+            values = _ascii_color_to_packed(values) if ascii_data else values
             if colors is None:
                 colors = PointCloud.decode_rgb(np.ascontiguousarray(values))
                 continue
@@ -332,10 +332,10 @@ def _pcd_metadata(lines: list[str], path: Path) -> tuple[MetaData, dict[str, lis
             f"but POINTS {metadata.points}"
         )
     for name, size, count in zip(metadata.fields, metadata.size, metadata.count):
-        if name in _XYZ + _PCD_COLOUR_FIELDS and (count != 1 or (name in _PCD_COLOUR_FIELDS and size != 4)):
+        if name in _XYZ + _PCD_COLOR_FIELDS and (count != 1 or (name in _PCD_COLOR_FIELDS and size != 4)):
             raise CloudFormatError(
                 f"{path}: bad header: expected field {name!r} as one "
-                f"{'4-byte ' if name in _PCD_COLOUR_FIELDS else ''}value, got SIZE {size} COUNT {count}"
+                f"{'4-byte ' if name in _PCD_COLOR_FIELDS else ''}value, got SIZE {size} COUNT {count}"
             )
     return metadata, header
 
@@ -349,9 +349,9 @@ def _describe(exc: Exception) -> str:
 
 def _read_pcd_ascii(body: bytes, metadata: MetaData, path: Path) -> NDArray:
     dtype = metadata.build_dtype()
-    # Colour tokens are decimal integers up to 2**32 in PCL's ASCII files: parse them exactly.
+    # Color tokens are decimal integers up to 2**32 in PCL's ASCII files: parse them exactly.
     read_dtype = np.dtype(
-        [(name, np.float64 if name in _PCD_COLOUR_FIELDS else dtype[name]) for name in dtype.names]
+        [(name, np.float64 if name in _PCD_COLOR_FIELDS else dtype[name]) for name in dtype.names]
     )
     if _FIRST_CONTENT_LINE.search(body) is None:
         table = np.empty(0, read_dtype)
@@ -366,8 +366,8 @@ def _read_pcd_ascii(body: bytes, metadata: MetaData, path: Path) -> NDArray:
     return table
 
 
-def _ascii_colour_to_packed(values: NDArray[np.float64]) -> NDArray[np.uint32]:
-    """Decimal colour tokens -> packed uint32: integers as they are, anything else as float32 bits."""
+def _ascii_color_to_packed(values: NDArray[np.float64]) -> NDArray[np.uint32]:
+    """Decimal color tokens -> packed uint32: integers as they are, anything else as float32 bits."""
     integral = (values == np.floor(values)) & (values >= 0) & (values < _UINT32_LIMIT)
     with np.errstate(over="ignore"):
         bits = values.astype(np.float32).view(np.uint32)
@@ -431,9 +431,9 @@ def _read_ply(path: Path) -> _Raw:
     data = vertex.data
     points = np.column_stack([data[axis] for axis in _XYZ]).astype(np.float64)
     colors = None
-    if all(name in names for name in _PLY_COLOURS):
-        colors = _as_colours(np.column_stack([data[name] for name in _PLY_COLOURS]), path, "red/green/blue")
-    skip = set(_XYZ) | (set(_PLY_COLOURS) if colors is not None else set())
+    if all(name in names for name in _PLY_COLORS):
+        colors = _as_colors(np.column_stack([data[name] for name in _PLY_COLORS]), path, "red/green/blue")
+    skip = set(_XYZ) | (set(_PLY_COLORS) if colors is not None else set())
     fields = {name: np.array(data[name]) for name in names if name not in skip}
     return _Raw(points, colors, fields, len(points), 1)
 
@@ -456,12 +456,12 @@ def _read_npz(path: Path) -> _Raw:
             )
         colors = None
         if "colors" in archive.files:
-            colour_values = _numeric(archive["colors"], path, "colors")
-            if colour_values.shape != points.shape:
+            color_values = _numeric(archive["colors"], path, "colors")
+            if color_values.shape != points.shape:
                 raise CloudFormatError(
-                    f"{path}: malformed: expected 'colors' of shape {points.shape}, got {colour_values.shape}"
+                    f"{path}: malformed: expected 'colors' of shape {points.shape}, got {color_values.shape}"
                 )
-            colors = _as_colours(colour_values, path, "'colors'")
+            colors = _as_colors(color_values, path, "'colors'")
     return _Raw(points.astype(np.float64), colors, {}, len(points), 1)
 
 
@@ -485,7 +485,7 @@ def _from_columns(array: NDArray, path: Path) -> _Raw:
         raise CloudFormatError(
             f"{path}: malformed: expected 3 columns (x y z) or 6 (x y z r g b), got shape {array.shape}"
         )
-    colors = _as_colours(array[:, 3:], path, "columns r g b") if array.shape[1] == 6 else None
+    colors = _as_colors(array[:, 3:], path, "columns r g b") if array.shape[1] == 6 else None
     return _Raw(array[:, :3].astype(np.float64), colors, {}, len(array), 1)
 
 
@@ -495,7 +495,7 @@ def _numeric(array: NDArray, path: Path, what: str) -> NDArray:
     return array
 
 
-def _as_colours(values: NDArray, path: Path, what: str) -> NDArray[np.uint8]:
+def _as_colors(values: NDArray, path: Path, what: str) -> NDArray[np.uint8]:
     if values.dtype == np.uint8:
         return values
     valid = (values == np.round(values)) & (values >= 0) & (values <= 255)
@@ -529,7 +529,7 @@ def write_cloud(
 ) -> Path:
     """Write a point cloud as PCD or PLY, atomically.
 
-    Coordinates are stored as float32 metres, colours as PCL-packed ``rgb`` (PCD) or
+    Coordinates are stored as float32 metres, colors as PCL-packed ``rgb`` (PCD) or
     ``red green blue`` bytes (PLY). The file is written to a temporary file in the same directory
     and moved into place, so a failed write leaves any previous file untouched and no partial file.
 
@@ -540,7 +540,7 @@ def write_cloud(
     points_m
         (n, 3) float, metres; non-finite values are written as they are.
     colors_rgb
-        Optional (n, 3) uint8 colours.
+        Optional (n, 3) uint8 colors.
     encoding
         PCD: ``"binary"``, ``"ascii"`` or ``"binary_compressed"`` (written as ``binary`` when
         LZF cannot shrink the data, as pypcd4 does). PLY: ``"binary"`` (binary_little_endian)
@@ -554,7 +554,7 @@ def write_cloud(
     Raises
     ------
     InputError
-        Bad points, colours or encoding.
+        Bad points, colors or encoding.
     CloudFormatError
         Unknown extension, or the file cannot be written.
     """
@@ -580,7 +580,7 @@ def write_cloud(
         colors = np.asarray(colors_rgb)
         if colors.shape != points.shape or colors.dtype != np.uint8:
             raise InputError(
-                f"expected colours as an ({len(points)}, 3) uint8 array, "
+                f"expected colors as an ({len(points)}, 3) uint8 array, "
                 f"got shape {colors.shape} {colors.dtype}"
             )
     writer = _pcd_writer if suffix == ".pcd" else _ply_writer
@@ -606,7 +606,7 @@ def _pcd_writer(
         if encoding != "ascii":
             cloud.save(stream, encoding=Encoding(encoding))
             return
-        # As in PCL's ASCII files: colours as packed integers; nine significant digits restore
+        # As in PCL's ASCII files: colors as packed integers; nine significant digits restore
         # any float32 exactly.
         stream.write(cloud.metadata.compose_header(data=Encoding.ASCII).encode("ascii"))
         table = np.column_stack([points.astype(np.float64)] + ([] if colors is None else
@@ -619,12 +619,12 @@ def _pcd_writer(
 def _ply_writer(
     points: NDArray[np.float32], colors: NDArray[np.uint8] | None, encoding: str
 ) -> Callable[[BinaryIO], None]:
-    dtype = [(axis, "<f4") for axis in _XYZ] + ([] if colors is None else [(c, "u1") for c in _PLY_COLOURS])
+    dtype = [(axis, "<f4") for axis in _XYZ] + ([] if colors is None else [(c, "u1") for c in _PLY_COLORS])
     vertex = np.empty(len(points), dtype=dtype)
     for i, axis in enumerate(_XYZ):
         vertex[axis] = points[:, i]
     if colors is not None:
-        for i, name in enumerate(_PLY_COLOURS):
+        for i, name in enumerate(_PLY_COLORS):
             vertex[name] = colors[:, i]
     ply = PlyData([PlyElement.describe(vertex, "vertex")], text=encoding == "ascii", byte_order="<")
     return ply.write

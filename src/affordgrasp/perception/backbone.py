@@ -173,7 +173,7 @@ class ImageNetInput:
 
     The crop is scaled, keeping its aspect ratio, until its longer side spans
     ``object_fraction`` of the ``input_size_px`` square input, and centred on a border of the
-    mean colour (0 after normalisation). The usual ImageNet evaluation recipe (shorter side to
+    mean color (0 after normalisation). The usual ImageNet evaluation recipe (shorter side to
     256 px, centre 224 px crop) is made for photographs with the object somewhere in a wider
     scene; a robot's crops are tight around the object, so that recipe cuts off the top and
     bottom of a tall object (a mug loses its rim and base) or the sides of a wide one.

@@ -33,15 +33,15 @@ if TYPE_CHECKING:
 
 __all__ = ["FigureOptions", "object_figure", "object_png", "write_png"]
 
-# Regions after affordance reasoning in strong colours, before it in pale ones.
-_AFTER_COLOURS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
-_BEFORE_COLOURS = ("#f2a7a7", "#a9c7ec", "#b4e0a8", "#d2bfe8", "#fdd0a2", "#d8c0b6", "#f3c3e3", "#a6e3eb")
-_CLOUD_COLOUR = "#7f7f7f"
-_CANDIDATE_COLOUR = "#b0b0b0"
-_SUPERQUADRIC_COLOUR = "#5b8fd6"
-_HAND_COLOUR = "#e0a030"
-_GROUPS = (("before", "regions before affordances", _BEFORE_COLOURS, "legendonly"),
-           ("after", "regions after affordances", _AFTER_COLOURS, True))
+# Regions after affordance reasoning in strong colors, before it in pale ones.
+_AFTER_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+_BEFORE_COLORS = ("#f2a7a7", "#a9c7ec", "#b4e0a8", "#d2bfe8", "#fdd0a2", "#d8c0b6", "#f3c3e3", "#a6e3eb")
+_CLOUD_COLOR = "#7f7f7f"
+_CANDIDATE_COLOR = "#b0b0b0"
+_SUPERQUADRIC_COLOR = "#5b8fd6"
+_HAND_COLOR = "#e0a030"
+_GROUPS = (("before", "regions before affordances", _BEFORE_COLORS, "legendonly"),
+           ("after", "regions after affordances", _AFTER_COLORS, True))
 
 
 @dataclass(frozen=True)
@@ -118,28 +118,28 @@ def object_figure(obj: ReportObject, options: FigureOptions = FigureOptions()) -
     """
     figure = go.Figure()
     points_m = _strided(obj.points_m, options.max_cloud_points)
-    cloud_colour: str | list[str] = _CLOUD_COLOUR
+    cloud_color: str | list[str] = _CLOUD_COLOR
     if obj.colors_rgb is not None:
-        cloud_colour = [f"rgb({r},{g},{b})" for r, g, b in _strided(obj.colors_rgb, options.max_cloud_points)]
-    figure.add_trace(_scatter(points_m, name=f"cloud ({len(obj.points_m)} points)", colour=cloud_colour,
+        cloud_color = [f"rgb({r},{g},{b})" for r, g, b in _strided(obj.colors_rgb, options.max_cloud_points)]
+    figure.add_trace(_scatter(points_m, name=f"cloud ({len(obj.points_m)} points)", color=cloud_color,
                               size_px=options.cloud_marker_px, hoverinfo="skip"))
     if obj.superquadric_mesh is not None:
-        figure.add_trace(_mesh(obj.superquadric_mesh, name="superquadric", colour=_SUPERQUADRIC_COLOUR,
+        figure.add_trace(_mesh(obj.superquadric_mesh, name="superquadric", color=_SUPERQUADRIC_COLOR,
                                opacity=options.superquadric_opacity))
     if len(obj.candidates_m):
         figure.add_trace(_scatter(_strided(obj.candidates_m, options.max_candidates),
-                                  name=f"candidates ({len(obj.candidates_m)})", colour=_CANDIDATE_COLOUR,
+                                  name=f"candidates ({len(obj.candidates_m)})", color=_CANDIDATE_COLOR,
                                   size_px=options.candidate_marker_px, hoverinfo="skip"))
     arrow_m = options.arrow_fraction * float(np.linalg.norm(np.ptp(obj.points_m, axis=0)))
-    for (group, title, colours, visible), regions in zip(_GROUPS, (obj.regions_before, obj.regions_after), strict=True):
+    for (group, title, colors, visible), regions in zip(_GROUPS, (obj.regions_before, obj.regions_after), strict=True):
         for index, region in enumerate(regions):
-            colour = colours[index % len(colours)]
-            for trace in _region_traces(region, group, colour, arrow_m, options):
+            color = colors[index % len(colors)]
+            for trace in _region_traces(region, group, color, arrow_m, options):
                 trace.update(legendgroup=group, legendgrouptitle_text=title, visible=visible)
                 figure.add_trace(trace)
     for region in sorted(obj.regions_after, key=lambda region: region.rank)[:options.n_hands]:
         if region.hand_mesh is not None:
-            hand = _mesh(region.hand_mesh, name=f"hand #{region.rank}", colour=_HAND_COLOUR,
+            hand = _mesh(region.hand_mesh, name=f"hand #{region.rank}", color=_HAND_COLOR,
                          opacity=options.hand_opacity)
             hand.update(legendgroup="after", legendgrouptitle_text=_GROUPS[1][1])
             figure.add_trace(hand)
@@ -158,39 +158,39 @@ def object_figure(obj: ReportObject, options: FigureOptions = FigureOptions()) -
     return figure
 
 
-def _region_traces(region: ReportRegion, group: str, colour: str, arrow_m: float,
+def _region_traces(region: ReportRegion, group: str, color: str, arrow_m: float,
                    options: FigureOptions) -> list[go.BaseTraceType]:
     """The region's candidates, and its pose: a palm marker with an approach arrow."""
     label = (f"{group} #{region.rank}<br>score {region.score:.3f}<br>width {region.width_m * 1000:.1f} mm"
              f"<br>{'feasible' if region.feasible else 'not feasible'}")
     points = _scatter(_strided(region.points_m, options.max_region_points), name=f"{group} #{region.rank}",
-                      colour=colour, size_px=options.region_marker_px, hoverinfo=None)
+                      color=color, size_px=options.region_marker_px, hoverinfo=None)
     points.update(hovertemplate=f"{label}<extra></extra>")
     approach = Rotation.from_quat(region.quaternion_xyzw).as_matrix()[:, 2]
     tip_m = region.position_m + arrow_m * approach
     shaft = np.vstack([region.position_m, tip_m])
     pose = go.Scatter3d(x=shaft[:, 0], y=shaft[:, 1], z=shaft[:, 2], mode="lines+markers", showlegend=False,
-                        name=f"pose #{region.rank}", line={"color": colour, "width": options.arrow_line_px},
-                        marker={"size": [options.pose_marker_px, 0], "color": colour, "symbol": "diamond"},
+                        name=f"pose #{region.rank}", line={"color": color, "width": options.arrow_line_px},
+                        marker={"size": [options.pose_marker_px, 0], "color": color, "symbol": "diamond"},
                         hovertemplate=f"{label}<br>palm<extra></extra>")
     head = options.arrow_head_fraction * arrow_m * approach
     cone = go.Cone(x=[tip_m[0]], y=[tip_m[1]], z=[tip_m[2]], u=[head[0]], v=[head[1]], w=[head[2]],
                    anchor="tip", sizemode="raw", sizeref=1.0, showscale=False, showlegend=False,
-                   colorscale=[[0.0, colour], [1.0, colour]], hoverinfo="skip", name=f"approach #{region.rank}")
+                   colorscale=[[0.0, color], [1.0, color]], hoverinfo="skip", name=f"approach #{region.rank}")
     return [points, pose, cone]
 
 
-def _scatter(points_m: NDArray[np.float64], *, name: str, colour: str | list[str], size_px: float,
+def _scatter(points_m: NDArray[np.float64], *, name: str, color: str | list[str], size_px: float,
              hoverinfo: str | None) -> go.Scatter3d:
     x, y, z = _wire(points_m)
     return go.Scatter3d(x=x, y=y, z=z, mode="markers", name=name,
-                        marker={"size": size_px, "color": colour, "line": {"width": 0}}, hoverinfo=hoverinfo)
+                        marker={"size": size_px, "color": color, "line": {"width": 0}}, hoverinfo=hoverinfo)
 
 
-def _mesh(mesh: Mesh, *, name: str, colour: str, opacity: float) -> go.Mesh3d:
+def _mesh(mesh: Mesh, *, name: str, color: str, opacity: float) -> go.Mesh3d:
     x, y, z = _wire(mesh.vertices_m)
     i, j, k = mesh.faces.T
-    return go.Mesh3d(x=x, y=y, z=z, i=i, j=j, k=k, name=name, color=colour, opacity=opacity, showlegend=True,
+    return go.Mesh3d(x=x, y=y, z=z, i=i, j=j, k=k, name=name, color=color, opacity=opacity, showlegend=True,
                      hoverinfo="name")
 
 
@@ -214,7 +214,7 @@ def _strided(array: np.ndarray, limit: int) -> np.ndarray:
 def object_png(obj: ReportObject, path: Path, options: FigureOptions = FigureOptions()) -> None:
     """Write a static PNG: the cloud with the regions after affordance reasoning, beside the RGB crop.
 
-    Each region's candidates are drawn in its colour (the same as in :func:`object_figure`)
+    Each region's candidates are drawn in its color (the same as in :func:`object_figure`)
     and its centroid as a black cross labelled with its rank.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -224,11 +224,11 @@ def object_png(obj: ReportObject, path: Path, options: FigureOptions = FigureOpt
     FigureCanvasAgg(figure)
     axes = figure.add_subplot(1, 2, 1, projection="3d")
     cloud = _strided(obj.points_m, options.max_cloud_points)
-    colours = _CLOUD_COLOUR if obj.colors_rgb is None else _strided(obj.colors_rgb, options.max_cloud_points) / 255
-    axes.scatter(*cloud.T, s=1, c=colours, depthshade=False, label="cloud")
+    colors = _CLOUD_COLOR if obj.colors_rgb is None else _strided(obj.colors_rgb, options.max_cloud_points) / 255
+    axes.scatter(*cloud.T, s=1, c=colors, depthshade=False, label="cloud")
     for index, region in enumerate(obj.regions_after):
-        colour = _AFTER_COLOURS[index % len(_AFTER_COLOURS)]
-        axes.scatter(*_strided(region.points_m, options.max_region_points).T, s=4, c=colour, depthshade=False,
+        color = _AFTER_COLORS[index % len(_AFTER_COLORS)]
+        axes.scatter(*_strided(region.points_m, options.max_region_points).T, s=4, c=color, depthshade=False,
                      label=f"#{region.rank} score {region.score:.2f}")
         axes.scatter(*region.centroid_m, s=40, c="black", marker="x", depthshade=False)
         axes.text(*region.centroid_m, f" {region.rank}", color="black")

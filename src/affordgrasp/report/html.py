@@ -13,7 +13,7 @@ unique). Nothing on the page comes from the network: no CDN, fonts or remote scr
 
 Once every 3-D view has been drawn (or ``ReportOptions.render_wait_s`` after the page has
 loaded) the page sets ``document.body.dataset.rendered`` to the number of views whose
-WebGL scenes exist; :func:`affordgrasp.report.browser.check_report` reads it.
+WebGL scenes exist; the test suite's headless-browser check reads it.
 """
 
 from __future__ import annotations

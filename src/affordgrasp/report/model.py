@@ -157,7 +157,7 @@ class ReportObject:
     points_m
         (n, 3) float, metres: the object's point cloud, ``n >= 1``.
     colors_rgb
-        (n, 3) uint8 colour of each point, or None.
+        (n, 3) uint8 color of each point, or None.
     superquadric_mesh
         The fitted superquadric's surface, or None.
     candidates_m

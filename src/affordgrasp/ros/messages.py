@@ -15,7 +15,7 @@ unless told otherwise); quaternions are ``x y z w``. Time stamps are given as in
 nanoseconds and split into ROS 2's ``sec`` and ``nanosec``; ROS 1's ``rospy.Time`` calls them
 ``secs`` and ``nsecs``, so a rospy node renames those two keys.
 
-:func:`affordgrasp.io.bags.write_result_bag` writes these dicts into ROS 1 and ROS 2 bags.
+:func:`affordgrasp.ros.bags.write_result_bag` writes these dicts into ROS 1 and ROS 2 bags.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from affordgrasp.errors import InputError
 from affordgrasp.geometry.hand import HandProfile, hand_superquadric, load_hand
-from affordgrasp.pipeline import PredictionResult
+from affordgrasp.pipeline.core import PredictionResult
 
 __all__ = ["MARKER_TYPES", "MarkerOptions", "marker_array_dict", "pose_stamped_dicts", "stamp_dict"]
 
@@ -38,7 +38,7 @@ __all__ = ["MARKER_TYPES", "MarkerOptions", "marker_array_dict", "pose_stamped_d
 MARKER_TYPES = MappingProxyType({"ARROW": 0, "SPHERE_LIST": 7, "TRIANGLE_LIST": 11, "ADD": 0, "DELETEALL": 3})
 
 _NS_PER_S = 1_000_000_000
-# Colours of the regions by rank (best first), cycled: distinct hues readable on RViz's grey.
+# Colors of the regions by rank (best first), cycled: distinct hues readable on RViz's grey.
 _PALETTE = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
             (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81))
 
@@ -62,9 +62,9 @@ class MarkerOptions:
     arrow_shaft_m, arrow_head_m, arrow_head_length_m : float
         Arrow shaft diameter, head diameter and head length, metres.
     superquadric_rgba, hand_rgba : tuple of 4 floats
-        Colours (red, green, blue, alpha in [0, 1]) of the superquadric and the hands.
+        Colors (red, green, blue, alpha in [0, 1]) of the superquadric and the hands.
     candidate_alpha : float
-        Opacity of the candidate spheres and arrows (their colour follows the rank).
+        Opacity of the candidate spheres and arrows (their color follows the rank).
     clear_previous : bool
         Start every array with a ``DELETEALL`` marker, so markers of an earlier message with
         more regions do not linger in RViz (turn off when several objects share the topic).
@@ -177,7 +177,7 @@ def marker_array_dict(result: PredictionResult, *, stamp_ns: int, frame_id: str 
 
     * a ``DELETEALL`` marker, when ``options.clear_previous``;
     * the fitted superquadric, a ``TRIANGLE_LIST`` (11);
-    * per region after the affordance constraint, best first, in its rank's colour: its grasp
+    * per region after the affordance constraint, best first, in its rank's color: its grasp
       candidates as a ``SPHERE_LIST`` (7), and the pose's approach as an ``ARROW`` (0) given by
       two points, ending at the palm centre;
     * the hand superellipsoid (of ``hand``, the profile the prediction was made with) at the
@@ -201,11 +201,11 @@ def marker_array_dict(result: PredictionResult, *, stamp_ns: int, frame_id: str 
     candidates = result.candidates.points_m
     diameter = options.candidate_diameter_m
     for rank, ranked in enumerate(result.grasps.after):
-        colour = _rgba(_PALETTE[rank % len(_PALETTE)], options.candidate_alpha)
-        add("SPHERE_LIST", scale=(diameter, diameter, diameter), rgba=colour,
+        color = _rgba(_PALETTE[rank % len(_PALETTE)], options.candidate_alpha)
+        add("SPHERE_LIST", scale=(diameter, diameter, diameter), rgba=color,
             points_m=candidates[ranked.region.point_indices])
         tip = ranked.pose.position_m
-        add("ARROW", scale=(options.arrow_shaft_m, options.arrow_head_m, options.arrow_head_length_m), rgba=colour,
+        add("ARROW", scale=(options.arrow_shaft_m, options.arrow_head_m, options.arrow_head_length_m), rgba=color,
             points_m=np.stack([tip - options.arrow_length_m * ranked.pose.approach, tip]))
     hand_rgba = options.hand_rgba
     for ranked in result.grasps.after[:options.hands]:

@@ -9,18 +9,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from io_scenes import OBJECT, TABLE, object_on_table
+from tests.preprocess.scenes import OBJECT, TABLE, object_on_table
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
-from affordgrasp.io.preprocess import (
-    PreprocessOptions,
-    SupportPlane,
-    _ransac_draws,
-    check_cloud,
-    preprocess,
-)
+from affordgrasp._checks import check_cloud
+from affordgrasp.geometry.plane import SupportPlane
+from affordgrasp.preprocess import PreprocessOptions, preprocess
+from affordgrasp.preprocess.steps import _ransac_draws
 
 KEEP_ALL = PreprocessOptions(max_points=None)
 STEP_NAMES = ["finite", "units", "support_plane", "outliers", "voxel"]
@@ -251,7 +248,7 @@ def test_voxel_budget_respected_and_deterministic(n, budget, flat, seed):
     assert first.colors_rgb.shape == (len(first.points_m), 3)
 
 
-def test_voxel_centroids_and_colour_averages():
+def test_voxel_centroids_and_color_averages():
     rng = np.random.default_rng(0)
     red = rng.normal(scale=1e-3, size=(50, 3)) + [0.0, 0.0, 0.5]
     blue = rng.normal(scale=1e-3, size=(50, 3)) + [0.1, 0.05, 0.55]
@@ -262,7 +259,7 @@ def test_voxel_centroids_and_colour_averages():
     result = preprocess(np.vstack([red, blue]), colors_rgb=colors, options=options, rng=rng)
     order = np.argsort(result.points_m[:, 0])
     assert len(result.points_m) <= 10
-    # Every output point is the centroid of some points of one cluster, coloured by their mean.
+    # Every output point is the centroid of some points of one cluster, colored by their mean.
     reds = result.colors_rgb[result.points_m[:, 0] < 0.05]
     assert np.all(reds[:, 2] == 0) and np.all((reds[:, 0] >= 240) & (reds[:, 0] <= 250))
     assert np.all(result.colors_rgb[result.points_m[:, 0] > 0.05] == [0, 0, 200])
@@ -354,7 +351,7 @@ def test_flat_cloud_without_volume():
 def test_bad_companions_and_options():
     points = _blob(np.random.default_rng(0), 100)
     rng = np.random.default_rng(0)
-    expected = r"expected colours as an \(100, 3\) uint8 array, got shape "
+    expected = r"expected colors as an \(100, 3\) uint8 array, got shape "
     with pytest.raises(InputError, match=expected + r"\(100, 3\) int64"):
         preprocess(points, colors_rgb=np.zeros((100, 3), dtype=np.int64), rng=rng)
     with pytest.raises(InputError, match=expected + r"\(99, 3\)"):

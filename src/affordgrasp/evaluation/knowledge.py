@@ -308,7 +308,7 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
 def superquadric_fits(dataset: BuiltinDataset, *, seed: int = 0,
                      progress: Progress | None = None) -> list[SuperquadricFit | None]:
     """The superquadric fitted to every view's cloud (None where the view cannot be fitted)."""
-    from affordgrasp.pipeline import fit_cloud
+    from affordgrasp.pipeline.core import fit_cloud
 
     out: list[SuperquadricFit | None] = []
     for k, view in enumerate(dataset.views):

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from affordgrasp.batch import predict_builtin_view
+from affordgrasp.batch.jobs import predict_builtin_view
 from affordgrasp.datasets.builtin import BuiltinDataset
 from affordgrasp.datasets.labelled import labelled_images
 from affordgrasp.errors import DatasetError
@@ -38,7 +38,7 @@ from affordgrasp.knowledge.store import load_kb, save_kb
 from affordgrasp.perception.backbone import Backbone, CachedBackbone, EfficientNetLite0, FeatureCache
 from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.training import extract_features, train_attribute_model
-from affordgrasp.pipeline import Pipeline, PredictionResult, RankedRegion
+from affordgrasp.pipeline.core import Pipeline, PredictionResult, RankedRegion
 from affordgrasp.report.html import write_report
 from affordgrasp.report.model import Mesh, ReportObject, ReportRegion, ReportTable
 
@@ -145,9 +145,9 @@ def report_object(result: PredictionResult, *, rgb: np.ndarray | None, hand: Han
     """What the report shows of one prediction."""
     payload = result.to_dict()
     fitted = result.fitted
-    colours = None if fitted.preprocessed is None else fitted.preprocessed.colors_rgb
+    colors = None if fitted.preprocessed is None else fitted.preprocessed.colors_rgb
     return ReportObject(
-        name=result.name, rgb=rgb, points_m=fitted.points_m, colors_rgb=colours,
+        name=result.name, rgb=rgb, points_m=fitted.points_m, colors_rgb=colors,
         superquadric_mesh=_mesh(fitted.superquadric.to_mesh()), candidates_m=result.candidates.points_m,
         regions_before=_report_regions(result.grasps.before, result, hand, hands=0),
         regions_after=_report_regions(result.grasps.after, result, hand, hands=_REPORT_HANDS),

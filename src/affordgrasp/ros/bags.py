@@ -15,7 +15,7 @@ read, or that lacks a topic, raises :class:`~affordgrasp.errors.CloudFormatError
 
 :func:`write_result_bag` writes, per input message, the grasp poses (``geometry_msgs/PoseStamped``
 on :data:`GRASPS_TOPIC`) and the RViz markers (``visualization_msgs/MarkerArray`` on
-:data:`MARKERS_TOPIC`) of :mod:`affordgrasp.ros`, stamped and framed as the input message.
+:data:`MARKERS_TOPIC`) of :mod:`affordgrasp.ros.messages`, stamped and framed as the input message.
 """
 
 from __future__ import annotations
@@ -50,8 +50,8 @@ from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from affordgrasp.errors import CloudFormatError, InputError
 from affordgrasp.geometry.hand import HandProfile, load_hand
-from affordgrasp.pipeline import PredictionResult
-from affordgrasp.ros import MarkerOptions, marker_array_dict, pose_stamped_dicts
+from affordgrasp.pipeline.core import PredictionResult
+from affordgrasp.ros.messages import MarkerOptions, marker_array_dict, pose_stamped_dicts
 
 __all__ = ["BagObservation", "BagReadResult", "GRASPS_TOPIC", "IMAGE_ENCODINGS", "MARKERS_TOPIC",
            "SkippedMessage", "read_bag", "write_result_bag"]
@@ -76,9 +76,9 @@ _MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 _FIELD_TYPES = MappingProxyType({1: ("INT8", "i1"), 2: ("UINT8", "u1"), 3: ("INT16", "i2"), 4: ("UINT16", "u2"),
                                  5: ("INT32", "i4"), 6: ("UINT32", "u4"), 7: ("FLOAT32", "f4"), 8: ("FLOAT64", "f8")})
 _COORDINATE_TYPES = (7, 8)
-# PCL packs colours as 0x00RRGGBB (rgb) or 0xAARRGGBB (rgba) in a float32 or uint32.
-_COLOUR_FIELDS = ("rgb", "rgba")
-_COLOUR_TYPES = (6, 7)
+# PCL packs colors as 0x00RRGGBB (rgb) or 0xAARRGGBB (rgba) in a float32 or uint32.
+_COLOR_FIELDS = ("rgb", "rgba")
+_COLOR_TYPES = (6, 7)
 _NS_PER_S = 1_000_000_000
 # ROS 2 metadata version 8 rather than rosbags' latest, 9 (which changed how QoS profiles are
 # written), so that ROS 2 tools predating version 9 read the bags too.
@@ -105,7 +105,7 @@ class BagObservation:
         (n, 3) float64, metres, frame ``frame_id``: the finite points, in the message's order
         (row by row for an organised cloud); points with a NaN or infinite coordinate dropped.
     colors_rgb
-        (n, 3) uint8 colours of those points (from an ``rgb`` or ``rgba`` field), or None.
+        (n, 3) uint8 colors of those points (from an ``rgb`` or ``rgba`` field), or None.
     image
         (h, w, 3) uint8 RGB: the image message whose stamp is nearest ``stamp_ns`` (within the
         allowed lag), or None when there is none or no image topic was named.
@@ -213,7 +213,7 @@ class BagReadResult:
                 try:
                     message = _deserialize(reader, raw, connection.msgtype)
                     stamp_ns = _stamp_ns(message.header.stamp)
-                    points, colours = _cloud_arrays(message)
+                    points, colors = _cloud_arrays(message)
                 except _Undecodable as exc:
                     self.skipped.append(SkippedMessage(self.cloud_topic, index, log_time_ns, stamp_ns, str(exc)))
                     logger.debug("skipped %s message %d: %s", self.cloud_topic, index, exc)
@@ -221,7 +221,7 @@ class BagReadResult:
                 match = None if images is None else self._nearest_image(stamp_ns)
                 yield BagObservation(
                     index=index, stamp_ns=stamp_ns, frame_id=str(message.header.frame_id), points_m=points,
-                    colors_rgb=colours, image=None if match is None else images.image(match[0]),
+                    colors_rgb=colors, image=None if match is None else images.image(match[0]),
                     image_stamp_ns=None if match is None else match[1], log_time_ns=log_time_ns)
 
 
@@ -312,7 +312,7 @@ def _stamp_ns(stamp: Any) -> int:
 
 
 def _cloud_arrays(message: Any) -> tuple[NDArray[np.float64], NDArray[np.uint8] | None]:
-    """The finite points of a PointCloud2 and their colours; _Undecodable on a bad layout."""
+    """The finite points of a PointCloud2 and their colors; _Undecodable on a bad layout."""
     fields: dict[str, Any] = {}
     for field in message.fields:
         if field.name in fields:
@@ -323,8 +323,8 @@ def _cloud_arrays(message: Any) -> tuple[NDArray[np.float64], NDArray[np.uint8] 
         raise _Undecodable(f"expected fields x, y and z, got {', '.join(fields) or 'no fields'}")
     height, width = int(message.height), int(message.width)
     point_step, row_step = int(message.point_step), int(message.row_step)
-    colour = next((name for name in _COLOUR_FIELDS if name in fields), None)
-    used = [(axis, _COORDINATE_TYPES) for axis in "xyz"] + ([] if colour is None else [(colour, _COLOUR_TYPES)])
+    color = next((name for name in _COLOR_FIELDS if name in fields), None)
+    used = [(axis, _COORDINATE_TYPES) for axis in "xyz"] + ([] if color is None else [(color, _COLOR_TYPES)])
     names, formats, offsets = [], [], []
     order = ">" if message.is_bigendian else "<"
     spans: list[tuple[int, int, str]] = []
@@ -344,8 +344,8 @@ def _cloud_arrays(message: Any) -> tuple[NDArray[np.float64], NDArray[np.uint8] 
                                f"{point_step}, got it outside")
         spans.append((start, start + size, name))
         names.append(name)
-        # Colours are read as the bits they are packed in, whatever the declared type.
-        formats.append(order + ("u4" if name == colour else kind[1]))
+        # Colors are read as the bits they are packed in, whatever the declared type.
+        formats.append(order + ("u4" if name == color else kind[1]))
         offsets.append(start)
     spans.sort()
     for (_, end, first), (start, _, second) in zip(spans, spans[1:]):
@@ -361,11 +361,11 @@ def _cloud_arrays(message: Any) -> tuple[NDArray[np.float64], NDArray[np.uint8] 
     records = np.ndarray(shape=(height, width), dtype=layout, buffer=data, strides=(row_step, point_step)).reshape(-1)
     points = np.column_stack([records[axis].astype(np.float64) for axis in "xyz"])
     finite = np.isfinite(points).all(axis=1)
-    colours = None
-    if colour is not None:
-        packed = records[colour][finite].astype(np.uint32)
-        colours = np.column_stack([(packed >> shift) & 0xFF for shift in (16, 8, 0)]).astype(np.uint8)
-    return points[finite], colours
+    colors = None
+    if color is not None:
+        packed = records[color][finite].astype(np.uint32)
+        colors = np.column_stack([(packed >> shift) & 0xFF for shift in (16, 8, 0)]).astype(np.uint8)
+    return points[finite], colors
 
 
 def _image_layout(message: Any) -> tuple[int, tuple[int, int, int]]:
@@ -405,7 +405,7 @@ def read_bag(path: str | os.PathLike[str], *, cloud_topic: str, image_topic: str
     cloud_topic
         Topic of ``sensor_msgs/PointCloud2`` messages. Each field ``x``, ``y``, ``z`` must be
         FLOAT32 or FLOAT64; organised (height > 1) and unorganised clouds, either byte order,
-        padding within points and rows, and any further fields are read. Colours come from an
+        padding within points and rows, and any further fields are read. Colors come from an
         ``rgb`` or ``rgba`` field (FLOAT32 or UINT32, packed ``0x00RRGGBB``).
     image_topic
         Topic of ``sensor_msgs/Image`` messages (encodings :data:`IMAGE_ENCODINGS`, turned to

@@ -27,7 +27,9 @@ from affordgrasp.geometry.regions import GraspRegion, RegionOptions, find_region
 from affordgrasp.geometry.slabs import SlabOptions, central_slabs, sector_indices, slab_indices, vertical_axis
 from affordgrasp.geometry.triangulation import CandidateOptions, GraspCandidates, grasp_candidates
 from affordgrasp.errors import InputError
-from affordgrasp.io.preprocess import Preprocessed, PreprocessOptions, SupportPlane, check_cloud, preprocess
+from affordgrasp._checks import check_cloud
+from affordgrasp.geometry.plane import SupportPlane
+from affordgrasp.preprocess import Preprocessed, PreprocessOptions, preprocess
 from affordgrasp.knowledge.evidence import Observation
 from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
 from affordgrasp.perception.backbone import Backbone

@@ -12,10 +12,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from affordgrasp.datasets.builtin import build_builtin
 from affordgrasp.errors import CloudFormatError, InputError
-from affordgrasp.io.bags import GRASPS_TOPIC, MARKERS_TOPIC, read_bag, write_result_bag
+from affordgrasp.ros.bags import GRASPS_TOPIC, MARKERS_TOPIC, read_bag, write_result_bag
 from affordgrasp.knowledge.kb import builtin_knowledge_base
-from affordgrasp.pipeline import Pipeline
-from affordgrasp.ros import MarkerOptions, marker_array_dict, pose_stamped_dicts, stamp_dict
+from affordgrasp.pipeline.core import Pipeline
+from affordgrasp.ros.messages import MarkerOptions, marker_array_dict, pose_stamped_dicts, stamp_dict
 
 CLOUDS, IMAGES = "/camera/object/points", "/camera/object/image"
 BAGS = [(1, None), (2, "sqlite3"), (2, "mcap")]
@@ -42,9 +42,9 @@ def _header(ts, ros, stamp_ns, frame_id):
 
 
 def _cloud_msg(ts, ros, points, colors, *, stamp_ns, frame_id, width=None, dtype="f4", bigendian=False,
-               colour_type=7, row_pad=0, truncate=0):
+               color_type=7, row_pad=0, truncate=0):
     """A PointCloud2 of the points (rows of ``width`` if given, NaN-padded), with an intensity
-    field, 3 padding bytes after it and, given colours, a packed rgb field of ``colour_type``."""
+    field, 3 padding bytes after it and, given colors, a packed rgb field of ``color_type``."""
     n = len(points)
     width = n if width is None else width
     height = -(-n // width)
@@ -79,7 +79,7 @@ def _cloud_msg(ts, ros, points, colors, *, stamp_ns, frame_id, width=None, dtype
               field(name="z", offset=2 * size, datatype=datatype, count=1),
               field(name="intensity", offset=3 * size, datatype=7, count=1)]
     if colors is not None:
-        fields.append(field(name="rgb", offset=offsets[-1], datatype=colour_type, count=1))
+        fields.append(field(name="rgb", offset=offsets[-1], datatype=color_type, count=1))
     return ts.types["sensor_msgs/msg/PointCloud2"](
         header=_header(ts, ros, stamp_ns, frame_id), height=height, width=width, fields=fields, is_bigendian=bigendian,
         point_step=step, row_step=width * step + row_pad, data=data, is_dense=False)
@@ -133,12 +133,12 @@ def _scene(views, ros):
     lemon_points[4, 1] = np.inf
     finite = np.isfinite(lemon_points).all(axis=1)
     crop = views["mug"].load_rgb()
-    layouts = [  # (points, colours, kwargs, expected points, expected colours, tolerance)
-        (lemon_points, lemon.colors_rgb, dict(width=40, dtype="f4", bigendian=False, colour_type=7, row_pad=5),
+    layouts = [  # (points, colors, kwargs, expected points, expected colors, tolerance)
+        (lemon_points, lemon.colors_rgb, dict(width=40, dtype="f4", bigendian=False, color_type=7, row_pad=5),
          lemon_points[finite], lemon.colors_rgb[finite], 1e-6),
-        (mug_points, mug_colors, dict(dtype="f8", bigendian=True, colour_type=6), mug_points, mug_colors, 0.0),
+        (mug_points, mug_colors, dict(dtype="f8", bigendian=True, color_type=6), mug_points, mug_colors, 0.0),
         (lemon_points, None, dict(width=33, dtype="f8", bigendian=True), lemon_points[finite], None, 0.0),
-        (mug_points, mug_colors, dict(dtype="f4", bigendian=True, colour_type=7), mug_points, mug_colors, 1e-6),
+        (mug_points, mug_colors, dict(dtype="f4", bigendian=True, color_type=7), mug_points, mug_colors, 1e-6),
     ]
     frames = ["head_camera", "wrist_camera", "head_camera", "wrist_camera"]
     records, expected = [], []

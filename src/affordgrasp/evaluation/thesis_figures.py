@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from affordgrasp.evaluation.kb import KBEvaluation, ViewResult
+    from affordgrasp.evaluation.knowledge import KBEvaluation, ViewResult
     from affordgrasp.knowledge.schema import Attribute
 
 __all__ = [
@@ -62,7 +62,7 @@ _OBJECT_AXES = 3  # the first three of PARALLEL_AXES describe the object alone
 
 @dataclass(frozen=True)
 class FigureOptions:
-    """Sizes and colours of the figures.
+    """Sizes and colors of the figures.
 
     Attributes
     ----------
@@ -71,11 +71,11 @@ class FigureOptions:
     panel_in
         (width, height) of one panel, inches.
     affordance_colormap
-        Matplotlib colour map giving each affordance (schema order) its colour.
+        Matplotlib color map giving each affordance (schema order) its color.
     matrix_colormap
-        Colour map of the confusion matrices (0 to 1).
+        Color map of the confusion matrices (0 to 1).
     conditions_colors
-        Box colours of the two environment conditions in :func:`affordance_boxplots`.
+        Box colors of the two environment conditions in :func:`affordance_boxplots`.
     """
 
     dpi: int = 120
@@ -309,7 +309,7 @@ def parallel_coordinates(evaluation: KBEvaluation, path: str | os.PathLike[str],
                          conditions: Sequence[str] = ("none", "room"), reasoner: str = "bayes",
                          options: FigureOptions = FigureOptions()) -> Path:
     """Thesis figure 4.10: one line per held-out view through the standardised posteriors of
-    its annotated entities (:func:`standardised_posteriors`), coloured by its first affordance;
+    its annotated entities (:func:`standardised_posteriors`), colored by its first affordance;
     (a) the object attributes, dashed where the prediction of ``conditions[0]`` is wrong;
     (b) with the environment's two contexts, dashed where that of ``conditions[1]`` is wrong."""
     from matplotlib.lines import Line2D

@@ -1,4 +1,4 @@
-"""Data-set-scale work on any :mod:`~affordgrasp.executors` executor, with the same results on each.
+"""Data-set-scale work on any :mod:`~affordgrasp.batch.executors` executor, with the same results on each.
 
 :func:`predict_views` runs the pipeline on every view of a built-in-format data set, and
 :func:`image_features` runs the backbone on a list of images. Each worker builds its heavy
@@ -8,8 +8,8 @@ seeded by ``(seed, view index)``, so no result depends on which worker ran it or
 order. The backbone runs on one thread everywhere (a network's results can change in the last
 bits with the thread count), so local, process and Ray runs give equal numbers::
 
-    from affordgrasp.batch import PipelineSpec, predict_views
-    from affordgrasp.executors import ProcessExecutor
+    from affordgrasp.batch.jobs import PipelineSpec, predict_views
+    from affordgrasp.batch.executors import ProcessExecutor
 
     results = predict_views("affordgrasp-data/builtin", PipelineSpec(), executor=ProcessExecutor(2))
     lines = [r.value for r in results if r.ok]          # JSON-ready dicts
@@ -30,10 +30,10 @@ from numpy.typing import NDArray
 
 from affordgrasp.datasets.builtin import BuiltinView, load_builtin
 from affordgrasp.errors import DatasetError, InputError, UnknownLabelError
-from affordgrasp.executors import Executor, ItemResult, Progress
+from affordgrasp.batch.executors import Executor, ItemResult, Progress
 from affordgrasp.knowledge.kb import REASONERS
 from affordgrasp.perception.backbone import Backbone, BackboneOutput, EfficientNetLite0
-from affordgrasp.pipeline import Pipeline, PipelineOptions, PredictionResult
+from affordgrasp.pipeline.core import Pipeline, PipelineOptions, PredictionResult
 
 __all__ = ["BackboneSpec", "PipelineSpec", "ViewItem", "image_features", "predict_builtin_view", "predict_view",
            "predict_views", "view_rng"]
@@ -138,7 +138,7 @@ def predict_views(dataset_root: str | Path, spec: PipelineSpec, *, executor: Exe
                   seed: int = 0, progress: Progress | None = None) -> list[ItemResult[ViewItem, dict[str, Any]]]:
     """:func:`predict_view` on every view of the built-in-format data set at ``dataset_root``.
 
-    One :class:`~affordgrasp.executors.ItemResult` per view, in the data set's view order; its
+    One :class:`~affordgrasp.batch.executors.ItemResult` per view, in the data set's view order; its
     ``item`` is the :class:`ViewItem`, its ``value`` the JSON-ready dict. A view that cannot be
     predicted (a damaged file, a degenerate cloud) is reported with its error and the others
     still run. ``room`` is named to every view; view ``i`` draws from ``view_rng(seed, i)``.

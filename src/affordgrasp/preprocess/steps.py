@@ -28,10 +28,10 @@
    than ``outlier_std_ratio`` standard deviations.
 5. ``voxel`` — only above the ``max_points`` budget: the smallest voxel size (found by
    bisection on a log scale) whose occupied voxels fit the budget; one centroid per voxel,
-   colours averaged.
+   colors averaged.
 
 After each step at least ``min_points`` must remain, and with ``require_volume`` the result must
-span a volume (:func:`check_cloud`); otherwise :class:`~affordgrasp.errors.DegenerateCloudError`.
+span a volume (:func:`~affordgrasp._checks.check_cloud`); otherwise :class:`~affordgrasp.errors.DegenerateCloudError`.
 """
 
 from __future__ import annotations
@@ -44,16 +44,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from affordgrasp._checks import MAX_EXTENT_M, MIN_THICKNESS_RATIO, as_points, check_cloud, require_points
 from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
+from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.io.clouds import UNIT_TO_METRES
 
 __all__ = [
     "PreprocessOptions",
-    "SupportPlane",
     "StepReport",
     "Preprocessed",
     "preprocess",
-    "check_cloud",
 ]
 
 logger = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ _MAX_CELLS_PER_AXIS = 2**20
 
 @dataclass(frozen=True)
 class PreprocessOptions:
-    """Every threshold of :func:`preprocess` and :func:`check_cloud`.
+    """Every threshold of :func:`preprocess` and :func:`~affordgrasp._checks.check_cloud`.
 
     Attributes
     ----------
@@ -133,7 +133,7 @@ class PreprocessOptions:
 
     units: str = "auto"
     min_extent_m: float = 0.01
-    max_extent_m: float = 3.0
+    max_extent_m: float = MAX_EXTENT_M
     extent_quantile: float = 0.01
     remove_plane: bool = True
     plane_distance_m: float = 0.005
@@ -153,7 +153,7 @@ class PreprocessOptions:
     voxel_size_rtol: float = 0.01
     min_points: int = 10
     require_volume: bool = True
-    min_thickness_ratio: float = 1e-3
+    min_thickness_ratio: float = MIN_THICKNESS_RATIO
 
     def __post_init__(self) -> None:
         if self.units != "auto" and self.units not in UNIT_TO_METRES:
@@ -202,38 +202,6 @@ def _check_range(
 _DEFAULTS = PreprocessOptions()
 
 
-@dataclass(frozen=True, eq=False)
-class SupportPlane:
-    """The surface the object rests on: ``normal . p + offset_m = 0``.
-
-    Attributes
-    ----------
-    normal
-        (3,) unit vector pointing from the plane towards the object (and the viewpoint).
-    offset_m
-        Metres; ``-offset_m`` is the plane's distance from the origin along ``normal``.
-    """
-
-    normal: NDArray[np.float64]
-    offset_m: float
-
-    def __post_init__(self) -> None:
-        normal = np.array(self.normal, dtype=np.float64)
-        if normal.shape != (3,) or not np.all(np.isfinite(normal)) or not np.any(normal):
-            raise InputError(f"expected a finite, non-zero (3,) normal, got {normal.tolist()}")
-        if not np.isfinite(self.offset_m):
-            raise InputError(f"expected a finite offset_m, got {self.offset_m}")
-        length = np.linalg.norm(normal)
-        normal = normal / length
-        normal.setflags(write=False)
-        object.__setattr__(self, "normal", normal)
-        object.__setattr__(self, "offset_m", float(self.offset_m) / length)
-
-    def signed_distance(self, points_m: ArrayLike) -> NDArray[np.float64]:
-        """(n,) metres from the plane for (n, 3) points in metres; positive on the object's side."""
-        return np.asarray(points_m, dtype=np.float64) @ self.normal + self.offset_m
-
-
 @dataclass(frozen=True)
 class StepReport:
     """What one pre-processing step did.
@@ -263,7 +231,7 @@ class Preprocessed:
     points_m
         (n, 3) float64, metres, the input's frame.
     colors_rgb
-        (n, 3) uint8 (averaged per voxel), or None if no colours were given.
+        (n, 3) uint8 (averaged per voxel), or None if no colors were given.
     support_plane
         The plane the object stands on: the one found (and removed), or the caller's (reported
         even with removal off), or None.
@@ -289,80 +257,6 @@ class Preprocessed:
             self.colors_rgb.setflags(write=False)
 
 
-# --------------------------------------------------------------------------- validation
-
-
-def check_cloud(
-    points_m: ArrayLike,
-    *,
-    min_points: int,
-    min_thickness_ratio: float = _DEFAULTS.min_thickness_ratio,
-) -> NDArray[np.float64]:
-    """Validate a cloud that must span a volume; return it as an (n, 3) float64 array.
-
-    Parameters
-    ----------
-    points_m
-        (n, 3) float, metres.
-    min_points
-        Fewest points accepted.
-    min_thickness_ratio
-        The cloud is collinear or coplanar when its second or third principal extent (range of
-        the points along the axes of the centred cloud's singular vectors) is at most this
-        fraction of the largest.
-
-    Raises
-    ------
-    InputError
-        Not a numeric (n, 3) array, or non-finite coordinates.
-    DegenerateCloudError
-        Fewer than ``min_points`` points, or the points coincide, lie on a line or in a plane.
-    """
-    points = _as_points(points_m, min_points=min_points)
-    bad = int(np.count_nonzero(~np.all(np.isfinite(points), axis=1)))
-    if bad:
-        raise InputError(f"expected finite coordinates, got {bad} of {len(points)} points with NaN or inf")
-    _require_points(len(points), min_points)
-    centred = points - points.mean(axis=0)
-    _, _, axes = np.linalg.svd(centred, full_matrices=False)
-    spans = np.ptp(centred @ axes.T, axis=0)
-    largest = spans.max()
-    if largest == 0:
-        raise DegenerateCloudError(f"points coincide: all {len(points)} at one location")
-    if spans[1] <= min_thickness_ratio * largest:
-        raise DegenerateCloudError(
-            f"points are collinear: second extent {spans[1] * 1e3:.1f} mm across {largest:.3g} m"
-        )
-    if spans[2] <= min_thickness_ratio * largest:
-        raise DegenerateCloudError(
-            f"points are coplanar: smallest extent {spans[2] * 1e3:.1f} mm across {largest:.3g} m"
-        )
-    return points
-
-
-def _as_points(points: ArrayLike, *, min_points: int) -> NDArray[np.float64]:
-    try:
-        array = np.asarray(points)
-    except (ValueError, TypeError) as exc:
-        raise InputError(f"expected points as an (n, 3) array, got {type(points).__name__}: {exc}") from None
-    if array.size == 0 and (array.ndim == 1 or array.shape[-1] == 3):
-        raise DegenerateCloudError(f"expected at least {min_points} points, got 0 (empty cloud)")
-    if array.dtype.kind not in "iuf":
-        raise InputError(f"expected numeric points, got dtype {array.dtype}")
-    if array.ndim != 2 or array.shape[1] != 3:
-        raise InputError(f"expected points as an (n, 3) array, got shape {array.shape}")
-    return array.astype(np.float64)
-
-
-def _require_points(count: int, min_points: int, after: str = "") -> None:
-    if count < min_points:
-        prefix = f"after {after}: " if after else ""
-        raise DegenerateCloudError(f"{prefix}expected at least {min_points} points, got {count}")
-
-
-# --------------------------------------------------------------------------- pipeline
-
-
 def preprocess(
     points: ArrayLike,
     *,
@@ -379,7 +273,7 @@ def preprocess(
     points
         (n, 3) float, in the unit given by ``options.units``; may contain NaN/inf.
     colors_rgb
-        Optional (n, 3) uint8 colours, kept in step with the points.
+        Optional (n, 3) uint8 colors, kept in step with the points.
     viewpoint
         (3,) the camera position in the points' frame and unit (scaled with them); default the
         origin (points in the sensor frame). Decides which side of a plane is "up".
@@ -405,18 +299,18 @@ def preprocess(
         raise InputError(f"expected rng as a numpy.random.Generator, got {type(rng).__name__}")
     if not isinstance(options, PreprocessOptions):
         raise InputError(f"expected options as PreprocessOptions, got {type(options).__name__}")
-    pts = _as_points(points, min_points=options.min_points)
-    colors = _as_colours(colors_rgb, len(pts))
+    pts = as_points(points, min_points=options.min_points)
+    colors = _as_colors(colors_rgb, len(pts))
     viewpoint = _as_viewpoint(viewpoint)
     steps: list[StepReport] = []
 
     def record(name: str, n_in: int, n_out: int, detail: str, after: str) -> None:
         steps.append(StepReport(name, n_in, n_out, detail))
         logger.debug("%s: %d -> %d points, %s", name, n_in, n_out, detail)
-        _require_points(n_out, options.min_points, after)
+        require_points(n_out, options.min_points, after)
 
     n_in = len(pts)
-    _require_points(n_in, options.min_points)
+    require_points(n_in, options.min_points)
     finite = np.all(np.isfinite(pts), axis=1)
     if not finite.any():
         raise DegenerateCloudError(f"expected finite points, got none among {n_in}")
@@ -479,13 +373,13 @@ def preprocess(
     )
 
 
-def _as_colours(colors_rgb: ArrayLike | None, n: int) -> NDArray[np.uint8] | None:
+def _as_colors(colors_rgb: ArrayLike | None, n: int) -> NDArray[np.uint8] | None:
     if colors_rgb is None:
         return None
     colors = np.asarray(colors_rgb)
     if colors.shape != (n, 3) or colors.dtype != np.uint8:
         raise InputError(
-            f"expected colours as an ({n}, 3) uint8 array, got shape {colors.shape} {colors.dtype}"
+            f"expected colors as an ({n}, 3) uint8 array, got shape {colors.shape} {colors.dtype}"
         )
     return colors
 
