@@ -90,7 +90,7 @@ def _measure(executor: Executor, root: Path, spec: PipelineSpec, workers: int) -
     finished: list[float] = []
     start = time.perf_counter()
     results = executor.map(measured_view, items, setup=spec,
-                           progress=lambda done, total: finished.append(time.perf_counter() - start))
+                           progress=lambda stage, done, total: finished.append(time.perf_counter() - start))
     wall = time.perf_counter() - start
     failed = [r.error for r in results if not r.ok]
     if failed:

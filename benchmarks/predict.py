@@ -27,9 +27,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from affordgrasp.datasets.annotations import builtin_knowledge_base  # noqa: E402
 from affordgrasp.datasets.builtin import build_builtin  # noqa: E402
 from affordgrasp.preprocess import PreprocessOptions  # noqa: E402
-from affordgrasp.knowledge.kb import builtin_knowledge_base  # noqa: E402
 from affordgrasp.perception.backbone import EfficientNetLite0  # noqa: E402
 from affordgrasp.pipeline.core import Pipeline, PipelineOptions  # noqa: E402
 

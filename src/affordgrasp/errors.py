@@ -3,7 +3,8 @@
 Every error a caller can provoke with bad input derives from :class:`AffordGraspError`,
 so ``except AffordGraspError`` is enough for a robot's supervisor loop. The subclasses
 also derive from the built-in type a Python user would expect (``ValueError`` for bad
-values, ``OSError``-free file problems are :class:`CloudFormatError`).
+values; a file that cannot be read is a :class:`CloudFormatError`, one that cannot be
+written an :class:`OutputError`, which is also an ``OSError``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ __all__ = [
     "DatasetError",
     "FitError",
     "UnknownLabelError",
+    "OutputError",
 ]
 
 
@@ -50,3 +52,19 @@ class FitError(AffordGraspError, RuntimeError):
 
 class UnknownLabelError(InputError):
     """A label is not part of the schema in use."""
+
+
+class OutputError(AffordGraspError, OSError):
+    """A file or folder could not be written (missing or read-only folder, full disk, ...).
+
+    Also an :class:`OSError` (``errno``, ``strerror`` and ``filename`` as the system gave them),
+    so code that catches write failures as such still does; ``str()`` is the message.
+    """
+
+    def __init__(self, message: str, *, errno: int | None = None, strerror: str | None = None,
+                 filename: str | None = None) -> None:
+        super().__init__(message)
+        self.errno, self.strerror, self.filename = errno, strerror, filename
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""

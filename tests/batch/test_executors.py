@@ -90,10 +90,15 @@ def test_predict_views_gives_the_same_results_on_every_executor(tiny_set, ray_cl
     spec = PipelineSpec()
     runs = {}
     for name, executor in (("local", LocalExecutor()), ("process", ProcessExecutor(2)), ("ray", RayExecutor())):
-        calls = []
-        results = predict_views(tiny_set, spec, executor=executor, room="kitchen", seed=3,
-                                progress=lambda done, total: calls.append((done, total)))
+        calls, stages = [], set()
+
+        def progress(stage: str, done: int, total: int) -> None:
+            stages.add(stage)
+            calls.append((done, total))
+
+        results = predict_views(tiny_set, spec, executor=executor, room="kitchen", seed=3, progress=progress)
         assert calls == [(1, 2), (2, 2)]
+        assert stages == {"predicting"}
         assert all(r.ok for r in results), [r.error for r in results]
         runs[name] = [_without_timings(r.value) for r in results]
     views = load_builtin(tiny_set).views
@@ -127,7 +132,7 @@ def test_an_unknown_room_fails_before_any_view(tiny_set):
     calls = []
     with pytest.raises(UnknownLabelError, match="garage"):
         predict_views(tiny_set, PipelineSpec(), executor=LocalExecutor(), room="garage",
-                      progress=lambda done, total: calls.append(done))
+                      progress=lambda stage, done, total: calls.append(done))
     assert calls == []
     with pytest.raises(UnknownLabelError, match="reasoner"):
         PipelineSpec(reasoner="oracle")
@@ -136,12 +141,21 @@ def test_an_unknown_room_fails_before_any_view(tiny_set):
 def test_a_failing_item_is_reported_and_the_rest_finish(executor):
     calls = []
     items = [4, 0, 2, 5, 1]
-    results = executor.map(reciprocal, items, progress=lambda done, total: calls.append((done, total)))
+    results = executor.map(reciprocal, items, progress=lambda stage, done, total: calls.append((done, total)))
     assert [r.item for r in results] == items
     assert [r.value for r in results] == [0.25, None, 0.5, 0.2, 1.0]
     assert results[1].error.startswith("ZeroDivisionError") and all(r.ok for i, r in enumerate(results) if i != 1)
     assert sorted(calls) == [(k, 5) for k in range(1, 6)] and calls[-1] == (5, 5)
     assert executor.map(reciprocal, []) == []
+
+
+def test_progress_is_reported_under_the_stage_named_to_map():
+    calls = []
+    LocalExecutor().map(reciprocal, [1, 2], progress=lambda *call: calls.append(call), stage="reciprocals")
+    assert calls == [("reciprocals", 1, 2), ("reciprocals", 2, 2)]
+    calls.clear()
+    LocalExecutor().map(reciprocal, [4], progress=lambda *call: calls.append(call))
+    assert calls == [("items", 1, 1)]
 
 
 def test_the_setup_is_built_once_per_worker(executor, tmp_path):

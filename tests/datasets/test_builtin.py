@@ -255,7 +255,8 @@ class _Stop(Exception):
 def test_interrupted_build_is_refused_then_resumed(small: BuiltinDataset, tmp_path: Path) -> None:
     root = tmp_path / "interrupted"
 
-    def stop_after_three(done: int, total: int) -> None:
+    def stop_after_three(stage: str, done: int, total: int) -> None:
+        assert stage == "rendering views"
         if done == 3:
             raise _Stop
 
@@ -269,7 +270,7 @@ def test_interrupted_build_is_refused_then_resumed(small: BuiltinDataset, tmp_pa
     written = {p: p.stat().st_mtime_ns for p in root.rglob("*_view.json")}
     assert len(written) == 3
     calls: list[tuple[int, int]] = []
-    resumed = build_builtin(root, **SMALL, progress=lambda done, total: calls.append((done, total)))
+    resumed = build_builtin(root, **SMALL, progress=lambda stage, done, total: calls.append((done, total)))
     assert calls[-1] == (8, 8)
     assert all(p.stat().st_mtime_ns == t for p, t in written.items()), "finished views were rendered again"
     assert _tree_bytes(resumed.root) == _tree_bytes(small.root)
@@ -375,6 +376,6 @@ def test_a_process_pool_renders_the_same_bytes(small: BuiltinDataset, tmp_path: 
 
     calls: list[tuple[int, int]] = []
     pooled = build_builtin(tmp_path / "pooled", **SMALL, executor=ProcessExecutor(2),
-                           progress=lambda done, total: calls.append((done, total)))
+                           progress=lambda stage, done, total: calls.append((done, total)))
     assert _tree_bytes(pooled.root) == _tree_bytes(small.root)
     assert calls[-1] == (8, 8)

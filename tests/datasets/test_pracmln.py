@@ -1,12 +1,16 @@
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import pytest
 
-from affordgrasp.datasets.pracmln import inspect_pracmln, parse_evidence, read_evidence
-from affordgrasp.errors import DatasetError
+from affordgrasp.datasets.pracmln import inspect_pracmln, observations_from_evidence, parse_evidence, read_evidence
+from affordgrasp.errors import DatasetError, UnknownLabelError
+from affordgrasp.knowledge.schema import default_schema
 from tests.datasets.fixtures import EvidenceLine, thesis_evidence, write_evidence
+
+SCHEMA = default_schema()
 
 
 def expected(database: list[EvidenceLine]) -> tuple[str, dict, dict]:
@@ -129,3 +133,41 @@ def test_bad_root_raises_naming_the_path(tmp_path: Path, make: str) -> None:
     with pytest.raises(DatasetError, match="expected") as info:
         read_evidence(target)
     assert str(target) in str(info.value)
+
+
+DB = """
+hasShape(cup,cylinder)
+0.8 hasTexture(cup,smooth)
+!hasTexture(cup,glass)
+hasAffordance(cup,to_contain)
+hasAffordance(cup,to_hand_over)
+hasGraspRegion(cup,handle)
+---
+hasCategory(apple,food)
+hasAffordance(apple,to_eat)
+"""
+
+
+def test_evidence_records_to_observations(caplog):
+    database = parse_evidence(DB, source="test.db")
+    with caplog.at_level(logging.WARNING):
+        cup, apple = observations_from_evidence(SCHEMA, database.records)
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "hasGraspRegion" in warnings[0].getMessage()
+    texture = cup.observation.posteriors["texture"]
+    assert texture.probabilities[texture.entities.index("smooth")] == pytest.approx(0.8)
+    assert texture.probabilities[texture.entities.index("glass")] == 0.0
+    # what is left of 1 is shared among the six textures not mentioned
+    assert texture.probabilities[texture.entities.index("plastic")] == pytest.approx(0.2 / 6)
+    assert dict(cup.affordances) == {"to_contain": 1.0, "to_hand_over": 1.0}
+    assert set(apple.observation.posteriors) == {"category"}
+    assert apple.observation.name == "apple"
+
+
+def test_unknown_values_in_evidence_are_named():
+    database = parse_evidence("hasShape(x,sphere)\nhasAffordance(x,to_eat)\n")
+    with pytest.raises(UnknownLabelError, match="'sphere'"):
+        observations_from_evidence(SCHEMA, database.records)
+    database = parse_evidence("hasShape(x,box)\nhasAffordance(x,to_fly)\n")
+    with pytest.raises(UnknownLabelError, match="'to_fly'"):
+        observations_from_evidence(SCHEMA, database.records)

@@ -1,4 +1,4 @@
-"""The simulated RGB-D camera: intrinsics, poses, back-projection, depth noise, and PyBullet."""
+"""The simulated RGB-D camera: framing, the OpenGL projection, depth noise, and PyBullet."""
 
 from __future__ import annotations
 
@@ -13,15 +13,19 @@ from hypothesis import strategies as st
 from affordgrasp.datasets._assets import catalogue, placement_pose
 from affordgrasp.datasets._render import (
     KINECT_V1,
-    CameraIntrinsics,
     DepthNoiseModel,
     TabletopScene,
-    backproject,
-    look_at_cam2table,
-    transform_points,
+    projection_matrix_gl,
     viewing_distance_m,
 )
 from affordgrasp.errors import InputError
+from affordgrasp.geometry.camera import (
+    CameraIntrinsics,
+    backproject,
+    look_at_cam2table,
+    project_points,
+    transform_points,
+)
 
 finite = dict(allow_nan=False, allow_infinity=False)
 intrinsics_strategy = st.builds(
@@ -32,75 +36,7 @@ intrinsics_strategy = st.builds(
 )
 
 
-def _project(intrinsics: CameraIntrinsics, points_cam: np.ndarray) -> np.ndarray:
-    """OpenCV projection of (n, 3) camera-frame points to (n, 2) pixel coordinates."""
-    uv = points_cam[:, :2] / points_cam[:, 2:3]
-    return uv * [intrinsics.fx, intrinsics.fy] + [intrinsics.cx, intrinsics.cy]
-
-
-@given(intrinsics_strategy, st.data())
-def test_backproject_inverts_projection_at_pixel_centres(intrinsics: CameraIntrinsics, data: st.DataObject) -> None:
-    u = data.draw(st.integers(0, intrinsics.width - 1))
-    v = data.draw(st.integers(0, intrinsics.height - 1))
-    depth_m = data.draw(st.floats(0.3, 5.0, **finite))
-    depth = np.zeros((intrinsics.height, intrinsics.width))
-    depth[v, u] = depth_m
-    points = backproject(depth, depth > 0, intrinsics)
-    assert points.shape == (1, 3)
-    assert points[0, 2] == pytest.approx(depth_m)
-    np.testing.assert_allclose(_project(intrinsics, points)[0], [u, v], atol=1e-7)
-
-
-def test_backproject_keeps_only_masked_pixels_with_readings() -> None:
-    k = KINECT_V1.scaled(0.1)
-    depth = np.full((k.height, k.width), 1.0)
-    depth[0, :] = 0.0
-    mask = np.zeros_like(depth, dtype=bool)
-    mask[:2, :3] = True
-    assert backproject(depth, mask, k).shape == (3, 3)
-    with pytest.raises(InputError, match="expected depth and mask of shape"):
-        backproject(depth[:-1], mask[:-1], k)
-
-
-@given(intrinsics_strategy, st.floats(0.2, 3.0, **finite), st.data())
-def test_scaled_and_cropped_intrinsics_keep_pixel_centres(intrinsics: CameraIntrinsics, factor: float,
-                                                          data: st.DataObject) -> None:
-    point = np.array([[data.draw(st.floats(-0.5, 0.5, **finite)), data.draw(st.floats(-0.5, 0.5, **finite)), 1.0]])
-    uv = _project(intrinsics, point)[0]
-    scaled = intrinsics.scaled(factor)
-    sx, sy = scaled.width / intrinsics.width, scaled.height / intrinsics.height
-    # A pixel's centre maps to the centre of the same area: (u + 0.5) * s - 0.5.
-    np.testing.assert_allclose(_project(scaled, point)[0], (uv + 0.5) * [sx, sy] - 0.5, atol=1e-6)
-    u0, v0 = data.draw(st.integers(0, 50)), data.draw(st.integers(0, 50))
-    np.testing.assert_allclose(_project(intrinsics.cropped(u0, v0, 10, 10), point)[0], uv - [u0, v0], atol=1e-6)
-
-
-@given(st.floats(-1, 1, **finite), st.floats(-1, 1, **finite), st.floats(0, 0.5, **finite),
-       st.floats(0.1, 3.0, **finite), st.floats(0.05, math.pi / 2 - 0.05, **finite),
-       st.floats(-2 * math.pi, 2 * math.pi, **finite))
-def test_look_at_gives_an_opencv_camera_aimed_at_the_target(x: float, y: float, z: float, distance: float,
-                                                            elevation: float, azimuth: float) -> None:
-    target = np.array([x, y, z])
-    cam2table = look_at_cam2table(target, distance, elevation, azimuth)
-    rotation, eye = cam2table[:3, :3], cam2table[:3, 3]
-    np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-9)
-    assert np.linalg.det(rotation) == pytest.approx(1.0)
-    np.testing.assert_allclose(rotation[:, 2], (target - eye) / distance, atol=1e-9)  # z forward
-    assert rotation[2, 0] == pytest.approx(0.0, abs=1e-9)  # x right: horizontal, no roll
-    assert rotation[2, 1] < 0  # y down
-    assert math.asin((eye - target)[2] / distance) == pytest.approx(elevation)
-    # The target projects to the principal point.
-    target_cam = transform_points(np.linalg.inv(cam2table), target[None])[0]
-    np.testing.assert_allclose(target_cam, [0.0, 0.0, distance], atol=1e-9)
-
-
-def test_look_at_and_intrinsics_reject_bad_values() -> None:
-    with pytest.raises(InputError, match="elevation"):
-        look_at_cam2table(np.zeros(3), 1.0, math.pi / 2, 0.0)
-    with pytest.raises(InputError, match="distance"):
-        look_at_cam2table(np.zeros(3), 0.0, 0.5, 0.0)
-    with pytest.raises(InputError, match="focal"):
-        CameraIntrinsics(640, 480, 0.0, 525.0, 319.5, 239.5)
+def test_depth_noise_rejects_a_negative_scale() -> None:
     with pytest.raises(InputError, match="depth-noise scale"):
         DepthNoiseModel(scale=-1.0)
 
@@ -118,8 +54,8 @@ def test_projection_matrix_maps_opencv_pixels_to_tinyrenderer_samples(intrinsics
     # TinyRenderer samples pixel (u, v) at NDC (2u/w - 1, 2(h - 1 - v)/h - 1); a point whose
     # OpenCV projection is (u, v) must land exactly there.
     point_cam = np.array([x, y, 1.0])
-    u, v = _project(intrinsics, point_cam[None])[0]
-    proj = np.asarray(intrinsics.projection_matrix_gl(0.05, 6.0)).reshape(4, 4).T
+    u, v = project_points(point_cam[None], intrinsics)[0]
+    proj = np.asarray(projection_matrix_gl(intrinsics, 0.05, 6.0)).reshape(4, 4).T
     clip = proj @ np.array([x, -y, -1.0, 1.0])  # OpenGL camera axes
     ndc = clip[:2] / clip[3]
     w, h = intrinsics.width, intrinsics.height

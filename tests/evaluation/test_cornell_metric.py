@@ -11,21 +11,18 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from affordgrasp.datasets._render import CameraIntrinsics
 from affordgrasp.errors import DegenerateCloudError, FitError, InputError
 from affordgrasp.evaluation.cornell_metric import (
-    GraspRectangle,
     PinholeCamera,
-    angle_difference_rad,
     fit_camera,
     organised_points,
     point_match,
     project_grasp,
     rectangle_centres_m,
-    rectangle_iou,
     rectangle_match,
-    wrap_angle_rad,
 )
+from affordgrasp.evaluation.rectangles import GraspRectangle, angle_difference_rad, rectangle_iou, wrap_angle_rad
+from affordgrasp.geometry.camera import CameraIntrinsics
 from affordgrasp.io.clouds import Cloud, read_cloud
 from tests.datasets.fixtures import cornell_rectangle, write_cornell_cloud
 

@@ -17,20 +17,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from affordgrasp.datasets._render import CameraIntrinsics
+from affordgrasp.datasets.annotations import builtin_knowledge_base
 from affordgrasp.datasets.cornell import read_cornell
 from affordgrasp.errors import DegenerateCloudError, InputError
 from affordgrasp.evaluation.grasps import (
     THESIS_POINT_ACCURACY,
     GraspEvaluation,
     GraspEvaluationOptions,
-    SegmentationOptions,
     evaluate_cornell,
     grasp_table,
     image_table,
-    segment_object,
 )
-from affordgrasp.knowledge.kb import builtin_knowledge_base
+from affordgrasp.evaluation.scene_segmentation import SegmentationOptions, segment_object
+from affordgrasp.geometry.camera import CameraIntrinsics
 from affordgrasp.pipeline.core import Pipeline, PipelineOptions
 from tests.datasets.fixtures import CornellRect, cornell_rectangle, write_cornell_cloud, write_png, write_rectangles
 

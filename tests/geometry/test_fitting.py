@@ -16,8 +16,11 @@ from scipy.spatial.transform import Rotation
 from affordgrasp import fit_superquadric
 from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
 from affordgrasp.evaluation.synthetic import random_superquadric, view_cloud, volumetric_iou
-from affordgrasp.geometry import fitting
+from affordgrasp.geometry._lm import DAMPING, levenberg_marquardt
+from affordgrasp.geometry._residuals import Problem, Seen, distances, grid_points, residuals
+from affordgrasp.geometry._states import States
 from affordgrasp.geometry.fitting import FitOptions, SuperquadricFit, SuperquadricFitter
+from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.geometry.superquadric import Superquadric
 
 seeds = st.integers(0, 2**31 - 1)
@@ -33,7 +36,7 @@ def _jacobian_case(seed: int):
     rng = np.random.default_rng(seed)
     truth = random_superquadric(rng)
     cloud = view_cloud(truth, rng, n_points=150, noise=0.02, outliers=0.1)
-    states = fitting._States(
+    states = States(
         scale=rng.uniform(0.02, 0.12, size=(3, 3)),
         exps=rng.uniform(0.2, 1.9, size=(3, 2)),
         t=truth.translation + rng.normal(scale=0.01, size=(3, 3)),
@@ -48,8 +51,8 @@ def _central_differences(states, problem, h: float) -> np.ndarray:
     for k in range(11):
         step = np.zeros((states.size, 11))
         step[:, k] = h
-        plus, _ = fitting._residuals(states.stepped(step, 10.0), problem, jacobian=False)
-        minus, _ = fitting._residuals(states.stepped(-step, 10.0), problem, jacobian=False)
+        plus, _ = residuals(states.stepped(step, 10.0), problem, jacobian=False)
+        minus, _ = residuals(states.stepped(-step, 10.0), problem, jacobian=False)
         columns.append((plus - minus) / (2 * h))
     return np.stack(columns, axis=-1)
 
@@ -73,22 +76,22 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
     rng, truth, cloud, states = _jacobian_case(seed)
     # Free-space points straddling the surfaces, so some constraints are active.
     free = truth.translation + rng.normal(scale=0.05, size=(60, 3))
-    plane = (np.array([0.2, -0.3, 0.93]) / np.linalg.norm([0.2, -0.3, 0.93]), -0.1)
+    plane = SupportPlane(np.array([0.2, -0.3, 0.93]) / np.linalg.norm([0.2, -0.3, 0.93]), -0.1)
     observed = cloud.points_m[:60]
-    seen = fitting._Seen.build(
+    seen = Seen.build(
         states, cKDTree(observed), observed, np.zeros(3), np.full(3, 0.5), np.full(3, 0.002)
     )
-    problem = fitting._Problem(
+    problem = Problem(
         cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), free, 0.7, euclidean, plane, 3.0, seen
     )
-    jac = fitting._residuals(states, problem, jacobian=True)[1].transpose(0, 2, 1)  # (S, rows, 11)
+    jac = residuals(states, problem, jacobian=True)[1].transpose(0, 2, 1)  # (S, rows, 11)
     # Free-space residuals switch on and off at F = 1: skip the few that straddle it.
-    g_plus = fitting._residuals(states, fitting._Problem(free, np.ones(60), np.empty((0, 3)), 0, True), jacobian=False)[0]
+    g_plus = residuals(states, Problem(free, np.ones(60), np.empty((0, 3)), 0, True), jacobian=False)[0]
     smooth = np.ones(jac.shape[:2], dtype=bool)
     n_data, n_free = cloud.points_m.shape[0], free.shape[0]
     smooth[:, n_data : n_data + n_free] = np.abs(g_plus) > 1e-4
     # Visibility rows switch nearest neighbour or tolerance somewhere: skip those near a switch.
-    samples = states.t[:, None, :] + fitting._grid_points(states)[0] @ states.rot.transpose(0, 2, 1)
+    samples = states.t[:, None, :] + grid_points(states)[0] @ states.rot.transpose(0, 2, 1)
     two_nearest = cKDTree(observed).query(samples.reshape(-1, 3), k=2)[0].reshape(3, -1, 2)
     clear = (two_nearest[..., 1] - two_nearest[..., 0] > 1e-4) & (np.abs(two_nearest[..., 0] - 0.002) > 1e-4)
     smooth[:, n_data + n_free + 1 :] = clear
@@ -101,9 +104,9 @@ def test_analytic_jacobian_matches_finite_differences(euclidean, seed):
 def test_analytic_jacobian_of_data_rows_alone_matches_finite_differences(euclidean, seed):
     # No free space, plane or visibility rows: how complete clouds are screened.
     rng, _, cloud, states = _jacobian_case(seed)
-    problem = fitting._Problem(cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), np.empty((0, 3)), 0.0,
-                               euclidean)
-    jac = fitting._residuals(states, problem, jacobian=True)[1].transpose(0, 2, 1)  # (S, rows, 11)
+    problem = Problem(cloud.points_m, rng.uniform(0.2, 1.0, cloud.points_m.shape[0]), np.empty((0, 3)), 0.0,
+                      euclidean)
+    jac = residuals(states, problem, jacobian=True)[1].transpose(0, 2, 1)  # (S, rows, 11)
     _assert_matches_differences(jac, states, problem, np.ones(jac.shape[:2], dtype=bool))
 
 
@@ -169,8 +172,8 @@ def test_euclidean_distance_is_exact_to_first_order(seed, offset):
     surface = view_cloud(truth, rng, n_points=300).points_m
     d = offset * 1e-4 * truth.scale.min()
     moved = surface + d * truth.normals(surface)
-    states = fitting._States(truth.scale[None], truth.exponents[None], truth.translation[None], truth.rotation[None])
-    euclidean = fitting._distances(states, moved, "euclidean")[0]
+    states = States(truth.scale[None], truth.exponents[None], truth.translation[None], truth.rotation[None])
+    euclidean = distances(states, moved, "euclidean")[0]
     np.testing.assert_allclose(euclidean, d, rtol=0.05, atol=1e-12)
 
 
@@ -228,7 +231,7 @@ def test_support_plane_puts_the_model_on_the_table():
     seen = points[(np.einsum("ij,ij->i", truth.normals(points), camera - points) > 0) & (points[:, 2] > 0.005)]
     seen = seen + rng.normal(scale=1e-3, size=seen.shape)
     free = fit_superquadric(seen, viewpoint_m=camera)
-    fit = fit_superquadric(seen, viewpoint_m=camera, support_plane=([0, 0, 1], 0.0))
+    fit = fit_superquadric(seen, viewpoint_m=camera, support_plane=SupportPlane([0, 0, 1], 0.0))
     vertices = fit.to_mesh().vertices
     # It rests on the table: its lowest point touches z = 0, within the noise.
     assert abs(vertices[:, 2].min()) < 3e-3
@@ -241,8 +244,8 @@ def test_support_plane_puts_the_model_on_the_table():
 
 
 def test_only_parameters_pushed_through_their_bound_are_held():
-    states = fitting._States(scale=np.array([[1e-4, 0.05, 0.3]]), exps=np.array([[0.1, 2.0]]),
-                             t=np.zeros((1, 3)), rot=np.eye(3)[None])
+    states = States(scale=np.array([[1e-4, 0.05, 0.3]]), exps=np.array([[0.1, 2.0]]),
+                    t=np.zeros((1, 3)), rot=np.eye(3)[None])
     outward = np.array([[-1.0, -1.0, 1.0, -1.0, 1.0, -1, -1, -1, 1, 1, 1]])
     low, high = np.array([1e-4] * 3 + [0.1] * 2), np.array([0.3] * 3 + [2.0] * 2)
     held = states.blocked(outward, low, high)
@@ -260,13 +263,13 @@ def test_a_box_at_the_exponent_floor_converges_without_the_damping_growing(seed)
     truth = Superquadric(scale=[0.04, 0.03, 0.06], exponents=[0.1, 0.1],
                          rotation=Rotation.random(random_state=rng).as_matrix(), translation=[0.0, 0.1, 0.5])
     cloud = view_cloud(truth, rng, n_points=600, noise=0.003)
-    start = fitting._States(truth.scale[None] * 1.2, truth.exponents[None].copy(), truth.translation[None] + 0.005,
-                            truth.rotation[None])
-    problem = fitting._Problem(cloud.points_m, np.ones(len(cloud.points_m)), np.zeros((0, 3)), 0.0)
-    states, _, iterations, damping = fitting._levenberg_marquardt(start, problem, 40, 1e-6, 0.12)
+    start = States(truth.scale[None] * 1.2, truth.exponents[None].copy(), truth.translation[None] + 0.005,
+                   truth.rotation[None])
+    problem = Problem(cloud.points_m, np.ones(len(cloud.points_m)), np.zeros((0, 3)), 0.0)
+    states, _, iterations, damping = levenberg_marquardt(start, problem, 40, 1e-6, 0.12)
     np.testing.assert_allclose(states.scale[0], truth.scale, rtol=2e-3)
     assert iterations <= 7
-    assert damping[0] < 1e-2 * fitting._DAMPING.initial
+    assert damping[0] < 1e-2 * DAMPING.initial
 
 
 def test_iterations_are_bounded_and_fits_repeat_exactly():
@@ -342,7 +345,9 @@ def test_bad_viewpoint_and_plane_are_rejected():
         fit_superquadric(points, viewpoint_m=[0, 0])
     with pytest.raises(InputError, match="support_plane"):
         fit_superquadric(points, support_plane=[0, 0, 1])
+    with pytest.raises(InputError, match="SupportPlane"):
+        fit_superquadric(points, support_plane=([0, 0, 1], 0.0))
     with pytest.raises(InputError, match="non-zero"):
-        fit_superquadric(points, support_plane=([0, 0, 0], 0.1))
+        fit_superquadric(points, support_plane=SupportPlane(np.zeros(3), 0.1))
     with pytest.raises(InputError, match="refine_distance"):
         FitOptions(refine_distance="euclid")

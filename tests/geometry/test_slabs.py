@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from affordgrasp.errors import InputError
+from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.geometry.slabs import (
     SlabOptions,
     central_slabs,
@@ -44,11 +45,13 @@ def test_slabs_split_the_height_evenly_whatever_the_axis(rx, ry, rz, n_slabs):
 def test_vertical_axis_prefers_the_support_then_the_closest_model_axis():
     tilted = Rotation.from_euler("x", 80, degrees=True).as_matrix()
     sq = Superquadric(scale=[0.03, 0.03, 0.08], exponents=[0.1, 1.0], rotation=tilted)
-    np.testing.assert_allclose(vertical_axis(sq, support_normal=[0, 0, 2]), [0, 0, 1])
+    np.testing.assert_allclose(vertical_axis(sq, support_plane=SupportPlane([0, 0, 2], 0.1)), [0, 0, 1])
     np.testing.assert_allclose(vertical_axis(sq, up=[0, 0, 1]), tilted[:, 1] * np.sign(tilted[2, 1]))
     np.testing.assert_allclose(vertical_axis(sq), tilted[:, 2])
     with pytest.raises(InputError, match="up"):
         vertical_axis(sq, up=[0, 0, 0])
+    with pytest.raises(InputError, match="expected support_plane as a SupportPlane or None, got list"):
+        vertical_axis(sq, support_plane=[0, 0, 1])
 
 
 def test_sectors():

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 import pytest
 
-from affordgrasp.io.files import atomic_write, atomic_write_bytes, user_cache_dir
+from affordgrasp.errors import OutputError
+from affordgrasp.io.files import atomic_write, atomic_write_bytes, make_dirs, user_cache_dir
 
 
 def test_atomic_write_bytes_replaces_the_file(tmp_path: Path) -> None:
@@ -31,9 +33,23 @@ def test_a_failed_write_keeps_the_old_file(tmp_path: Path) -> None:
     assert [path.name for path in tmp_path.iterdir()] == ["out.bin"]
 
 
-def test_a_missing_folder_raises_oserror(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError):
-        atomic_write_bytes(tmp_path / "missing" / "out.bin", b"data")
+def test_a_missing_folder_raises_the_output_error(tmp_path: Path) -> None:
+    target = tmp_path / "missing" / "out.bin"
+    with pytest.raises(OutputError, match="cannot write .*out.bin: No such file or directory") as caught:
+        atomic_write_bytes(target, b"data")
+    assert isinstance(caught.value, OSError) and caught.value.errno == errno.ENOENT
+    assert caught.value.filename == str(target)
+
+
+def test_make_dirs_creates_parents_and_names_a_folder_it_cannot_make(tmp_path: Path) -> None:
+    nested = tmp_path / "a" / "b"
+    assert make_dirs(nested) == nested and nested.is_dir()
+    assert make_dirs(nested) == nested  # already there
+    with pytest.raises(OutputError, match="cannot create the folder .*b: File exists"):
+        make_dirs(nested, exist_ok=False)
+    (tmp_path / "file").write_bytes(b"")
+    with pytest.raises(OutputError, match="cannot create the folder .*file/c: Not a directory"):
+        make_dirs(tmp_path / "file" / "c")
 
 
 def test_the_user_cache_follows_its_variable_then_xdg_then_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -5,14 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from affordgrasp.datasets.annotations import observations_from_annotations
 from affordgrasp.errors import InputError, UnknownLabelError
-from affordgrasp.knowledge.evidence import (
-    AttributePosterior,
-    LabelledObservation,
-    Observation,
-    observation_from_labels,
-    observations_from_annotations,
-)
+from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation, observation_from_labels
 from affordgrasp.knowledge.kb import KnowledgeBase
 from affordgrasp.knowledge.schema import Attribute, Schema, default_schema
 

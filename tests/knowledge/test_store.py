@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from affordgrasp.datasets.annotations import observations_from_annotations
 from affordgrasp.errors import DatasetError, InputError
-from affordgrasp.knowledge.evidence import observation_from_labels, observations_from_annotations
+from affordgrasp.knowledge.evidence import observation_from_labels
 from affordgrasp.knowledge.kb import KnowledgeBase
 from affordgrasp.knowledge.schema import default_schema
 from affordgrasp.knowledge.store import load_kb, query, record_predictions, save_kb

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[2] / "src" / "affordgrasp"
-BASE = frozenset({"errors", "_checks"})
+BASE = frozenset({"errors", "_checks", "progress"})
 _CORE = frozenset({"io", "preprocess", "geometry", "perception", "knowledge", "pipeline", "datasets"})
 
 # Pipeline order: stage 1 preprocess, stage 2 geometry, stage 3 perception, stage 4 knowledge, the
@@ -24,6 +24,7 @@ _CORE = frozenset({"io", "preprocess", "geometry", "perception", "knowledge", "p
 # sets are read into those types and are built through preprocessing, so they sit above them.
 ALLOWED: dict[str, frozenset[str]] = {
     "errors": frozenset(),
+    "progress": frozenset(),
     "_checks": frozenset({"errors"}),
     "io": frozenset(),
     "geometry": frozenset(),

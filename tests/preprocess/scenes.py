@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,3 +113,17 @@ def object_on_table(
         offset_m=float(-n @ contact) if with_table else None,
         top_face=np.concatenate(tops),
     )
+
+
+def random_blob(rng: np.random.Generator, n: int, scale: float = 0.05) -> NDArray[np.float64]:
+    """(n, 3) metres: a Gaussian blob of points 0.7 m in front of the camera, no table."""
+    return rng.normal(scale=scale, size=(n, 3)) + [0.0, 0.0, 0.7]
+
+
+def kept_mask(original: NDArray[np.float64], result: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """(n,) bool: which original points survive (without voxels, outputs are a subset)."""
+    distance, index = cKDTree(original).query(result)
+    assert distance.max(initial=0.0) == 0.0
+    mask = np.zeros(len(original), dtype=bool)
+    mask[index] = True
+    return mask

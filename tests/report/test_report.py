@@ -115,7 +115,7 @@ def report(objects, tmp_path_factory) -> tuple[Path, list[tuple[int, int]]]:
     calls: list[tuple[int, int]] = []
     index = write_report(out_dir, objects, title="demo <report>", tables=[table],
                          figures=[("accuracy per attribute", chart)],
-                         progress=lambda done, total: calls.append((done, total)))
+                         progress=lambda stage, done, total: calls.append((done, total)))
     return index, calls
 
 

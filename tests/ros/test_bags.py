@@ -10,10 +10,10 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
+from affordgrasp.datasets.annotations import builtin_knowledge_base
 from affordgrasp.datasets.builtin import build_builtin
 from affordgrasp.errors import CloudFormatError, InputError
 from affordgrasp.ros.bags import GRASPS_TOPIC, MARKERS_TOPIC, read_bag, write_result_bag
-from affordgrasp.knowledge.kb import builtin_knowledge_base
 from affordgrasp.pipeline.core import Pipeline
 from affordgrasp.ros.messages import MarkerOptions, marker_array_dict, pose_stamped_dicts, stamp_dict
 

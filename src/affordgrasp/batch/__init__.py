@@ -6,7 +6,6 @@ from affordgrasp.batch.executors import (
     ItemResult,
     LocalExecutor,
     ProcessExecutor,
-    Progress,
     RayExecutor,
     Setup,
     make_executor,
@@ -21,6 +20,7 @@ from affordgrasp.batch.jobs import (
     predict_views,
     view_rng,
 )
+from affordgrasp.progress import Progress
 
 __all__ = ["EXECUTORS", "BackboneSpec", "Executor", "ItemResult", "LocalExecutor", "PipelineSpec", "ProcessExecutor",
            "Progress", "RayExecutor", "Setup", "ViewItem", "image_features", "make_executor", "predict_builtin_view",

@@ -6,8 +6,9 @@ Every executor has one method, :meth:`Executor.map`, with the same contract:
   :class:`ItemResult` per item;
 * an item whose call raises is reported with its input and the error (``"TypeName: message"``)
   and the other items still run;
-* ``progress(done, total)``, if given, is called in the calling process after every finished
-  item, whichever worker ran it.
+* ``progress(stage, done, total)`` (:data:`affordgrasp.progress.Progress`), if given, is
+  called in the calling process after every finished item, whichever worker ran it, with the
+  ``stage`` named to ``map`` (``"items"`` when none is).
 
 Per-worker state
 ----------------
@@ -72,9 +73,10 @@ from typing import Any, Generic, Protocol, TypeVar
 
 from affordgrasp._checks import check_count
 from affordgrasp.errors import AffordGraspError, InputError
+from affordgrasp.progress import Progress
 
-__all__ = ["EXECUTORS", "Executor", "ItemResult", "LocalExecutor", "ProcessExecutor", "Progress", "RayExecutor",
-           "Setup", "make_executor"]
+__all__ = ["EXECUTORS", "Executor", "ItemResult", "LocalExecutor", "ProcessExecutor", "RayExecutor", "Setup",
+           "make_executor"]
 
 logger = logging.getLogger(__name__)
 
@@ -82,12 +84,10 @@ T = TypeVar("T")
 R = TypeVar("R")
 S = TypeVar("S", covariant=True)
 
-Progress = Callable[[int, int], None]
-"""Called as ``progress(done, total)`` after each finished item."""
-
 EXECUTORS = ("local", "process", "ray")
 """Names :func:`make_executor` understands."""
 
+_DEFAULT_STAGE = "items"  # the stage of ``map``'s progress calls when it is named none
 _START_METHODS = ("spawn", "forkserver")
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 _RAY_INSTALL = "pip install 'affordgrasp[ray]'"
@@ -130,9 +130,10 @@ class Executor(Protocol):
     """Runs ``fn`` over ``items`` (see the module docstring for the contract)."""
 
     def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
-            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+            progress: Progress | None = None, stage: str = _DEFAULT_STAGE) -> list[ItemResult[T, R]]:
         """One :class:`ItemResult` per item, in input order; ``fn(item)``, or
-        ``fn(setup.build(), item)`` with the state built once per worker."""
+        ``fn(setup.build(), item)`` with the state built once per worker; ``progress(stage,
+        done, len(items))`` after each finished item."""
         ...
 
 
@@ -261,11 +262,12 @@ def _run_in_process(payload: bytes) -> bytes:
 class _Collector:
     """Outcomes in input order, with the progress calls."""
 
-    def __init__(self, items: Sequence[Any], progress: Progress | None) -> None:
+    def __init__(self, items: Sequence[Any], progress: Progress | None, stage: str) -> None:
         self.items = items
         self.results: list[ItemResult[Any, Any] | None] = [None] * len(items)
         self.done = 0
         self._progress = progress
+        self._stage = stage
 
     def add(self, index: int, outcome: _Outcome) -> None:
         if outcome.setup_error is not None:
@@ -273,7 +275,7 @@ class _Collector:
         self.results[index] = ItemResult(self.items[index], outcome.value, outcome.error)
         self.done += 1
         if self._progress is not None:
-            self._progress(self.done, len(self.items))
+            self._progress(self._stage, self.done, len(self.items))
 
     def fail(self, index: int, exc: BaseException) -> None:
         self.add(index, _Outcome(error=_describe(exc)))
@@ -290,10 +292,10 @@ class LocalExecutor:
         return "LocalExecutor()"
 
     def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
-            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+            progress: Progress | None = None, stage: str = _DEFAULT_STAGE) -> list[ItemResult[T, R]]:
         """See :class:`Executor`."""
         todo = list(items)
-        collector = _Collector(todo, progress)
+        collector = _Collector(todo, progress, stage)
         worker = _Worker(fn, setup)
         for index, item in enumerate(todo):
             collector.add(index, worker.run(item))
@@ -331,10 +333,10 @@ class ProcessExecutor:
         return f"ProcessExecutor(workers={self.workers}, start_method={self.start_method!r})"
 
     def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
-            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+            progress: Progress | None = None, stage: str = _DEFAULT_STAGE) -> list[ItemResult[T, R]]:
         """See :class:`Executor`."""
         todo = list(items)
-        collector = _Collector(todo, progress)
+        collector = _Collector(todo, progress, stage)
         if not todo:
             return []
         try:
@@ -420,12 +422,12 @@ class RayExecutor:
         return min(wanted, cpus, n_items)
 
     def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
-            progress: Progress | None = None) -> list[ItemResult[T, R]]:
+            progress: Progress | None = None, stage: str = _DEFAULT_STAGE) -> list[ItemResult[T, R]]:
         """See :class:`Executor`."""
         import ray
 
         todo = list(items)
-        collector = _Collector(todo, progress)
+        collector = _Collector(todo, progress, stage)
         if not todo:
             return []
         try:

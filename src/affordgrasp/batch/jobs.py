@@ -30,10 +30,12 @@ from numpy.typing import NDArray
 
 from affordgrasp.datasets.builtin import BuiltinView, load_builtin
 from affordgrasp.errors import DatasetError, InputError, UnknownLabelError
-from affordgrasp.batch.executors import Executor, ItemResult, Progress
+from affordgrasp.batch.executors import Executor, ItemResult
 from affordgrasp.knowledge.kb import REASONERS
 from affordgrasp.perception.backbone import Backbone, BackboneOutput, EfficientNetLite0
-from affordgrasp.pipeline.core import Pipeline, PipelineOptions, PredictionResult
+from affordgrasp.pipeline.core import Pipeline, PipelineOptions
+from affordgrasp.pipeline.result import PredictionResult
+from affordgrasp.progress import Progress
 
 __all__ = ["BackboneSpec", "PipelineSpec", "ViewItem", "image_features", "predict_builtin_view", "predict_view",
            "predict_views", "view_rng"]
@@ -80,7 +82,7 @@ class PipelineSpec:
     def build(self) -> Pipeline:
         """The pipeline, with a one-thread EfficientNet-Lite0 (its results do not depend on the
         thread count, so neither do the pipeline's)."""
-        from affordgrasp.knowledge.kb import builtin_knowledge_base
+        from affordgrasp.datasets.annotations import builtin_knowledge_base
         from affordgrasp.knowledge.store import load_kb
         from affordgrasp.perception.heads import AttributeModel
 
@@ -142,6 +144,7 @@ def predict_views(dataset_root: str | Path, spec: PipelineSpec, *, executor: Exe
     ``item`` is the :class:`ViewItem`, its ``value`` the JSON-ready dict. A view that cannot be
     predicted (a damaged file, a degenerate cloud) is reported with its error and the others
     still run. ``room`` is named to every view; view ``i`` draws from ``view_rng(seed, i)``.
+    ``progress("predicting", done, total)`` is called after each finished view.
 
     Raises
     ------
@@ -156,13 +159,14 @@ def predict_views(dataset_root: str | Path, spec: PipelineSpec, *, executor: Exe
     if room is not None:
         _check_room(spec, room)
     items = [ViewItem(index, view) for index, view in enumerate(dataset.views)]
-    return executor.map(functools.partial(predict_view, room=room, seed=seed), items, setup=spec, progress=progress)
+    return executor.map(functools.partial(predict_view, room=room, seed=seed), items, setup=spec, progress=progress,
+                        stage="predicting")
 
 
 @dataclass(frozen=True)
 class BackboneSpec:
     """What a worker needs to build the backbone: a one-thread EfficientNet-Lite0, behind a
-    :class:`~affordgrasp.perception.backbone.FeatureCache` in ``cache_dir`` if one is given."""
+    :class:`~affordgrasp.perception.cache.FeatureCache` in ``cache_dir`` if one is given."""
 
     cache_dir: Path | None = None
 
@@ -176,14 +180,14 @@ class BackboneSpec:
 
     def build(self) -> Backbone:
         """The backbone; its runtime graph loads on its first image."""
-        from affordgrasp.perception.backbone import CachedBackbone, FeatureCache
+        from affordgrasp.perception.cache import CachedBackbone, FeatureCache
 
         backbone = EfficientNetLite0(num_threads=1)
         return backbone if self.cache_dir is None else CachedBackbone(backbone, FeatureCache(self.cache_dir))
 
 
 def _image_output(backbone: Backbone, path: Path) -> BackboneOutput:
-    from affordgrasp.datasets._inspect import load_image_array
+    from affordgrasp.io.images import load_image_array
 
     return backbone([load_image_array(path, mode="RGB")])
 
@@ -192,6 +196,7 @@ def image_features(image_paths: Sequence[str | Path], spec: BackboneSpec, *, exe
                    progress: Progress | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32] | None]:
     """(n, d) features and (n, 1000) ImageNet probabilities (None without an ImageNet head) of
     the images at ``image_paths``, row ``i`` for image ``i``; one image per item.
+    ``progress("extracting features", done, total)`` is called after each finished image.
 
     Raises
     ------
@@ -199,11 +204,11 @@ def image_features(image_paths: Sequence[str | Path], spec: BackboneSpec, *, exe
         An image could not be read (the message names the first such file).
     """
     if spec.cache_dir is not None:
-        from affordgrasp.perception.backbone import FeatureCache
+        from affordgrasp.perception.cache import FeatureCache
 
         FeatureCache(spec.cache_dir)  # a bad cache folder fails here, once, not in every worker
     paths = [Path(p).absolute() for p in image_paths]
-    results = executor.map(_image_output, paths, setup=spec, progress=progress)
+    results = executor.map(_image_output, paths, setup=spec, progress=progress, stage="extracting features")
     failed = [r for r in results if not r.ok]
     if failed:
         raise DatasetError(f"expected backbone features of every image, got {len(failed)} failed "

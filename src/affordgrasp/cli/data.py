@@ -12,8 +12,15 @@ from rich.table import Table
 from rich.text import Text
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import console, print_json, progress_bar, reported_errors
-from affordgrasp.cli.knowledge import _EXECUTOR, _RAY_ADDRESS, _WORKERS, ExecutorName, _executor
+from affordgrasp.cli._common import console, executor, print_json, progress_bar, reported_errors, staged_progress
+from affordgrasp.cli._options import (
+    EXECUTOR,
+    JSON_NOT_SUMMARY,
+    JSON_NOT_TABLES,
+    RAY_ADDRESS,
+    WORKERS,
+    ExecutorName,
+)
 from affordgrasp.datasets._inspect import InspectReport
 
 data_app = typer.Typer(help="Build and inspect data sets on disk.", no_args_is_help=True)
@@ -79,7 +86,7 @@ def inspect(
     path: Path = typer.Argument(
         ..., metavar="PATH", help="Root directory of the data set (or a .db file, for pracmln)."
     ),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+    as_json: bool = JSON_NOT_TABLES,
     verify: bool = typer.Option(
         False, "--verify", help="Also decode every image to find damaged ones (slow on large sets)."
     ),
@@ -104,10 +111,10 @@ def build(
                                       help="Scale of the Kinect depth-noise model; 0 = exact depth."),
     objects: str = typer.Option("", "--objects", metavar="NAMES",
                                 help="Comma-separated object names to render [default: all]."),
-    executor: ExecutorName = _EXECUTOR,
-    workers: int | None = _WORKERS,
-    ray_address: str | None = _RAY_ADDRESS,
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
+    executor_name: ExecutorName = EXECUTOR,
+    workers: int | None = WORKERS,
+    ray_address: str | None = RAY_ADDRESS,
+    as_json: bool = JSON_NOT_SUMMARY,
 ) -> None:
     """Render the built-in data set (real meshes from installed packages, simulated RGB-D views).
 
@@ -117,10 +124,8 @@ def build(
     root = out if out is not None else DEFAULT_DIR
     names = [n.strip() for n in objects.split(",") if n.strip()] or None
     with reported_errors(), progress_bar() as bar:
-        task = bar.add_task("rendering views", total=None)
         dataset = build_builtin(root, views=views, seed=seed, depth_noise=depth_noise, objects=names,
-                                progress=lambda done, total: bar.update(task, completed=done, total=total),
-                                executor=_executor(executor, workers, ray_address))
+                                progress=staged_progress(bar), executor=executor(executor_name, workers, ray_address))
     summary = {"path": str(root), "objects": len(dataset.objects), "views": len(dataset.views),
                "size_bytes": disk_size_bytes(root), "seed": seed}
     if as_json:

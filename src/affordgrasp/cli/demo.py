@@ -9,33 +9,36 @@ from rich.table import Table
 
 from affordgrasp.cli._app import app
 from affordgrasp.cli._common import (
+    built_dataset,
     console,
-    err_console,
+    output_folder,
     print_json,
     progress_bar,
     reported_errors,
     staged_progress,
 )
-from affordgrasp.datasets.builtin import DEFAULT_DIR, BuiltinDataset, build_builtin, is_built, load_builtin
+from affordgrasp.cli._options import JSON_NOT_SUMMARY, output_folder_option, seed_option
+from affordgrasp.datasets.builtin import DEFAULT_DIR
 
 
 @app.command("demo")
 def demo_command(
     data: Path = typer.Option(Path(DEFAULT_DIR), "--data", file_okay=False, help="Built-in data set folder (built when absent)."),
-    out: Path = typer.Option(Path("demo-report"), "--out", file_okay=False, help="Folder of the HTML report."),
-    models: Path = typer.Option(None, "--models", file_okay=False, help="Where trained models are kept (default: beside the data)."),
-    cache: Path = typer.Option(None, "--cache", file_okay=False, help="Feature cache (default: beside the data)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
-    json_output: bool = typer.Option(False, "--json", help="Print one JSON object instead of a summary."),
+    out: Path = output_folder_option(Path("demo-report"), "--out", help="Folder of the HTML report."),
+    models: Path = output_folder_option(None, "--models", help="Where trained models are kept (default: beside the data)."),
+    cache: Path = output_folder_option(None, "--cache", help="Feature cache (default: beside the data)."),
+    seed: int = seed_option(),
+    json_output: bool = JSON_NOT_SUMMARY,
 ) -> None:
     """Train what needs training, run the pipeline on the held-out objects, write demo-report/index.html."""
     from affordgrasp.evaluation.demo import REPORT_ELEVATION_DEG, run_demo
 
     with reported_errors():
         dataset = built_dataset(data, seed)
-        with progress_bar() as progress:
-            summary = run_demo(dataset, out, models_dir=models or data.parent / "models",
-                               cache_dir=cache or data.parent / "cache" / "features", seed=seed,
+        models = models or data.parent / "models"
+        cache = cache or data.parent / "cache" / "features"
+        with output_folder(out), output_folder(models), output_folder(cache), progress_bar() as progress:
+            summary = run_demo(dataset, out, models_dir=models, cache_dir=cache, seed=seed,
                                progress=staged_progress(progress))
     if json_output:
         print_json(summary.to_dict())
@@ -56,13 +59,3 @@ def demo_command(
                   f"{held} of {meant} container views held on the central slabs")
     console.print(f"models {'trained' if summary.trained else 'reused'}: {summary.model}, {summary.kb}")
     console.print(f"report: {summary.report}")
-
-
-def built_dataset(root: Path, seed: int) -> BuiltinDataset:
-    """The built-in data set at ``root``, built first (with a progress bar) when absent."""
-    if is_built(root):
-        return load_builtin(root)
-    err_console.print(f"building the built-in data set in {root} (once)")
-    with progress_bar() as progress:
-        task = progress.add_task("rendering views", total=None)
-        return build_builtin(root, seed=seed, progress=lambda done, total: progress.update(task, completed=done, total=total))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import enum
 from pathlib import Path
 from typing import Any
 
@@ -11,61 +10,49 @@ import typer
 from rich.table import Table
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import console, print_json, reported_errors
+from affordgrasp.cli._common import console, load_cloud, print_json, reported_errors
+from affordgrasp.cli._options import (
+    FRAME,
+    HAND,
+    JSON_NOT_TABLES,
+    UNITS,
+    VIEWPOINT,
+    Units,
+    output_file_option,
+    seed_option,
+)
 from affordgrasp.errors import InputError
-from affordgrasp.io.clouds import UNIT_TO_METRES, Cloud, read_cloud
 from affordgrasp.io.files import atomic_write_bytes
-from affordgrasp.preprocess import PreprocessOptions
 from affordgrasp.pipeline.core import FittedCloud, fit_cloud, plan_grasps
 
-
-class Units(str, enum.Enum):
-    """Unit of the coordinates in the cloud file."""
-
-    auto = "auto"
-    m = "m"
-    cm = "cm"
-    mm = "mm"
-
-
 _CLOUD = typer.Argument(..., exists=True, dir_okay=False, readable=True, help="Cloud file: .pcd, .ply, .npy, .npz, .xyz or .txt.")
-_UNITS = typer.Option(Units.auto, "--units", help="Unit of the file's coordinates; 'auto' tells m, cm and mm apart by the object's size.")
-_VIEWPOINT = typer.Option(
-    None, "--viewpoint", metavar="X,Y,Z",
-    help="Camera centre in the cloud's frame and unit. Default: the PCD VIEWPOINT, else the origin (a cloud in its sensor frame).",
-)
 _COMPLETE = typer.Option(False, "--complete", help="The cloud covers the whole object (fused views, a scan): no unseen side.")
 _RAW = typer.Option(False, "--raw", help="Skip pre-processing (plane, outliers, budget); coordinates must then be in --units, not auto.")
-_SEED = typer.Option(0, "--seed", help="Seed of every random choice (RANSAC, subsampling).")
-_JSON = typer.Option(False, "--json", help="Print one JSON object instead of tables.")
+_SEED = seed_option("Seed of every random choice (RANSAC, subsampling).")
 
 
 @app.command("fit")
 def fit_command(
     cloud: Path = _CLOUD,
-    units: Units = _UNITS,
-    viewpoint: str | None = _VIEWPOINT,
+    units: Units = UNITS,
+    viewpoint: str | None = VIEWPOINT,
     complete: bool = _COMPLETE,
     raw: bool = _RAW,
     seed: int = _SEED,
-    mesh_out: Path | None = typer.Option(None, "--mesh-out", dir_okay=False, help="Write the superquadric as a PLY mesh."),
-    json_output: bool = _JSON,
+    mesh_out: Path | None = output_file_option(None, "--mesh-out", help="Write the superquadric as a PLY mesh."),
+    json_output: bool = JSON_NOT_TABLES,
 ) -> None:
     """Fit a superquadric to one object's point cloud."""
     with reported_errors():
         if mesh_out is not None and mesh_out.suffix.lower() != ".ply":
             raise InputError(f"expected --mesh-out to end in .ply, got {mesh_out.name}")
-        data, camera, options = _load(cloud, units, viewpoint, raw)
+        data, camera, options = load_cloud(cloud, units, viewpoint, raw)
         fitted = fit_cloud(
             data.points_m, colors_rgb=data.colors_rgb, viewpoint=camera, complete=complete,
             preprocess_options=options, rng=np.random.default_rng(seed),
         )
         if mesh_out is not None:
-            mesh = fitted.superquadric.to_mesh()
-            try:
-                atomic_write_bytes(mesh_out, mesh.export(file_type="ply"))
-            except OSError as exc:
-                raise InputError(f"cannot write --mesh-out {mesh_out}: {exc.strerror or exc}") from None
+            atomic_write_bytes(mesh_out, fitted.superquadric.to_mesh().export(file_type="ply"))
     payload = {"cloud": str(cloud), **fitted.to_dict()}
     if json_output:
         print_json(payload)
@@ -78,19 +65,19 @@ def fit_command(
 @app.command("grasp")
 def grasp_command(
     cloud: Path = _CLOUD,
-    units: Units = _UNITS,
-    viewpoint: str | None = _VIEWPOINT,
+    units: Units = UNITS,
+    viewpoint: str | None = VIEWPOINT,
     complete: bool = _COMPLETE,
     raw: bool = _RAW,
     seed: int = _SEED,
-    hand: str = typer.Option("icub", "--hand", help="Hand profile: a shipped name (icub, franka_hand) or a JSON file."),
-    frame: str = typer.Option("camera", "--frame", help="Name of the cloud's frame, reported with every pose."),
+    hand: str = HAND,
+    frame: str = FRAME,
     top: int = typer.Option(5, "--top", min=1, help="How many regions to show (JSON holds all)."),
-    json_output: bool = _JSON,
+    json_output: bool = JSON_NOT_TABLES,
 ) -> None:
     """Fit, then rank grasp regions and give each a 6-D hand pose (position m, quaternion x y z w)."""
     with reported_errors():
-        data, camera, options = _load(cloud, units, viewpoint, raw)
+        data, camera, options = load_cloud(cloud, units, viewpoint, raw)
         plan = plan_grasps(
             data.points_m, colors_rgb=data.colors_rgb, viewpoint=camera, complete=complete,
             hand=hand, frame_id=frame, preprocess_options=options, rng=np.random.default_rng(seed),
@@ -116,33 +103,6 @@ def grasp_command(
         )
     console.print(table)
     console.print(_timings(payload["timings_s"]))
-
-
-def _load(cloud: Path, units: Units, viewpoint: str | None, raw: bool) -> tuple[Cloud, np.ndarray, PreprocessOptions | None]:
-    """Read the file; return the cloud (in the file's unit unless --raw), camera, options."""
-    if raw and units is Units.auto:
-        raise InputError("expected an explicit --units with --raw (auto detection is a pre-processing step)")
-    file_units = units.value if raw else "m"
-    data = read_cloud(cloud, units=file_units)
-    if viewpoint is not None:
-        camera = _parse_point(viewpoint) * (UNIT_TO_METRES[units.value] if raw else 1.0)
-    elif data.sensor2cloud is not None:
-        camera = data.sensor2cloud[:3, 3]
-    else:
-        camera = np.zeros(3)
-    if raw:
-        return data, camera, None
-    return data, camera, PreprocessOptions(units=units.value)
-
-
-def _parse_point(text: str, *, option: str = "--viewpoint") -> np.ndarray:
-    try:
-        values = np.array([float(v) for v in text.split(",")])
-    except ValueError:
-        values = np.empty(0)
-    if values.shape != (3,) or not np.all(np.isfinite(values)):
-        raise InputError(f"expected {option} as X,Y,Z (three numbers), got {text!r}")
-    return values
 
 
 def _fmt(values: list[float], digits: int) -> str:

@@ -15,9 +15,37 @@ from rich.table import Table
 from rich.text import Text
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import _jsonable, console, err_console, print_json, progress_bar, reported_errors, warn
-from affordgrasp.cli.geometry import _UNITS, _VIEWPOINT, Units, _load, _parse_point
-from affordgrasp.cli.knowledge import _RAY_ADDRESS, _WORKERS, ExecutorName, ReasonerName, _executor
+from affordgrasp.cli._common import (
+    console,
+    err_console,
+    executor,
+    jsonable,
+    load_cloud,
+    parse_point,
+    print_json,
+    progress_bar,
+    reported_errors,
+    staged_progress,
+    warn,
+    writing,
+)
+from affordgrasp.cli._options import (
+    FRAME,
+    HAND,
+    RAY_ADDRESS,
+    REASONER,
+    ROOM,
+    UNITS,
+    VIEWPOINT,
+    WORKERS,
+    ExecutorName,
+    ReasonerName,
+    Units,
+    input_file_option,
+    json_option,
+    output_file_option,
+    seed_option,
+)
 from affordgrasp.errors import AffordGraspError, CloudFormatError, DatasetError, InputError
 from affordgrasp.io.files import atomic_write_bytes
 
@@ -36,9 +64,41 @@ class Storage(str, enum.Enum):
     mcap = "mcap"
 
 
+# The three ways to run; every flag not in ONLY_WITH suits all three.
+MODES = ("--cloud", "--batch", "--bag")
+ONLY_WITH: dict[str, tuple[str, ...]] = {
+    **dict.fromkeys(("--image", "--scene", "--frame"), ("--cloud",)),  # a view or a message brings its own
+    **dict.fromkeys(("--viewpoint", "--plane", "--no-plane", "--up", "--units"), ("--cloud", "--bag")),
+    **dict.fromkeys(("--out", "--workers", "--ray-address"), ("--batch",)),
+    **dict.fromkeys(("--cloud-topic", "--image-topic", "--out-bag", "--ros", "--storage"), ("--bag",)),
+}
+EITHER = (("--scene", "--room"), ("--plane", "--no-plane"))  # one or the other, never both
+NEEDS = {"--bag": "--cloud-topic", "--ros": "--out-bag", "--storage": "--out-bag"}
+
+
+def _mode(ctx: typer.Context) -> str:
+    """The mode the given flags ask for (a flag is given when its value is not its default)."""
+    given = [p.opts[0] for p in ctx.command.params if ctx.params.get(p.name, p.default) != p.default]
+    modes = [m for m in MODES if m in given]
+    if len(modes) != 1:
+        raise InputError("expected exactly one of --cloud FILE, --batch DIR or --bag BAG, got "
+                         + (" and ".join(modes) or "none"))
+    mode = modes[0]
+    for flag in given:
+        if mode not in ONLY_WITH.get(flag, MODES):
+            raise InputError(f"expected {flag} only with {' or '.join(ONLY_WITH[flag])}, got it with {mode}")
+    for first, second in EITHER:
+        if first in given and second in given:
+            raise InputError(f"expected {first} or {second}, got both")
+    for flag, needed in NEEDS.items():
+        if flag in given and needed not in given:
+            raise InputError(f"expected {needed} with {flag}, got none")
+    return mode
+
+
 def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerName, hand: str, units: Units,
               find_plane: bool) -> Any:
-    from affordgrasp.knowledge.kb import builtin_knowledge_base
+    from affordgrasp.datasets.annotations import builtin_knowledge_base
     from affordgrasp.knowledge.store import load_kb
     from affordgrasp.perception.heads import AttributeModel
     from affordgrasp.pipeline.core import Pipeline, PipelineOptions
@@ -53,19 +113,20 @@ def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerN
 
 
 def _image(path: Path | None) -> np.ndarray | None:
-    from affordgrasp.datasets._inspect import load_image_array
+    from affordgrasp.io.images import load_image_array
 
     return None if path is None else load_image_array(path, mode="RGB")
 
 
 @app.command("predict")
 def predict_command(
-    cloud: Path = typer.Option(None, "--cloud", exists=True, dir_okay=False, help="The object's cloud: .pcd, .ply, .npy, .npz, .xyz or .txt."),
-    image: Path = typer.Option(None, "--image", exists=True, dir_okay=False, help="RGB crop of the object."),
-    scene: Path = typer.Option(None, "--scene", exists=True, dir_okay=False, help="An image of the scene around it."),
-    room: str = typer.Option(None, "--room", help="The room the robot is in (kitchen, office, ...)."),
+    ctx: typer.Context,
+    cloud: Path = input_file_option(None, "--cloud", help="The object's cloud: .pcd, .ply, .npy, .npz, .xyz or .txt."),
+    image: Path = input_file_option(None, "--image", help="RGB crop of the object."),
+    scene: Path = input_file_option(None, "--scene", help="An image of the scene around it."),
+    room: str = ROOM,
     batch: Path = typer.Option(None, "--batch", exists=True, file_okay=False, help="Run every view of a built-in-format data set instead."),
-    out: Path = typer.Option(None, "--out", dir_okay=False, help="With --batch: write one JSON line per view here."),
+    out: Path = output_file_option(None, "--out", help="With --batch: write one JSON line per view here."),
     bag: Path = typer.Option(None, "--bag", exists=True,
                              help="Run every cloud message of a ROS bag instead: a ROS 1 .bag file, or a ROS 2 bag directory (or its .db3 / .mcap file)."),
     cloud_topic: str = typer.Option(None, "--cloud-topic", help="With --bag: the sensor_msgs/PointCloud2 topic (points in metres, in the message's frame)."),
@@ -75,78 +136,47 @@ def predict_command(
                                  help="With --bag: write a bag of the grasp poses (PoseStamped on /affordgrasp/grasps) and RViz markers (MarkerArray on /affordgrasp/markers)."),
     ros: RosVersion = typer.Option(None, "--ros", help="ROS version of --out-bag (default: 1 if it ends in .bag, else 2)."),
     storage: Storage = typer.Option(None, "--storage", help="Storage of a ROS 2 --out-bag (default sqlite3)."),
-    frame: str = typer.Option("camera", "--frame", help="Name of the cloud's frame, reported with every pose."),
+    frame: str = FRAME,
     plane: str = typer.Option(None, "--plane", metavar="NX,NY,NZ,D",
                               help="The support plane n . p + d = 0 (metres, n towards the object), when known."),
     no_plane: bool = typer.Option(False, "--no-plane", help="The cloud holds no support surface: do not look for one."),
     up: str = typer.Option(None, "--up", metavar="X,Y,Z", help="Which way is up in the cloud's frame, when no plane is known."),
-    kb_path: Path = typer.Option(None, "--kb", exists=True, dir_okay=False, help="Knowledge base (default: learnt from the built-in annotations)."),
-    model_path: Path = typer.Option(None, "--model", exists=True, dir_okay=False, help="Attribute heads (from train attributes)."),
-    reasoner: ReasonerName = typer.Option(ReasonerName.bayes, "--reasoner", help="bayes (calibrated) or tree (thesis)."),
-    hand: str = typer.Option("icub", "--hand", help="Hand profile: a shipped name (icub, franka_hand) or a JSON file."),
-    units: Units = _UNITS,
-    viewpoint: str | None = _VIEWPOINT,
-    seed: int = typer.Option(0, "--seed", help="Seed of every random choice."),
-    executor: ExecutorName = typer.Option(ExecutorName.process, "--executor",
-                                          help="With --batch: run the views in this process, a process pool (default, one "
-                                               "worker per CPU), or on Ray."),
-    workers: int = _WORKERS,
-    ray_address: str = _RAY_ADDRESS,
-    json_output: bool = typer.Option(False, "--json", help="Print JSON (schema: affordgrasp/data/prediction.schema.json); with --bag one line per message."),
+    kb_path: Path = input_file_option(None, "--kb", help="Knowledge base (default: learnt from the built-in annotations)."),
+    model_path: Path = input_file_option(None, "--model", help="Attribute heads (from train attributes)."),
+    reasoner: ReasonerName = REASONER,
+    hand: str = HAND,
+    units: Units = UNITS,
+    viewpoint: str | None = VIEWPOINT,
+    seed: int = seed_option(),
+    executor_name: ExecutorName = typer.Option(ExecutorName.process, "--executor",
+                                               help="With --batch: run the views in this process, a process pool (default, one "
+                                                    "worker per CPU), or on Ray."),
+    workers: int = WORKERS,
+    ray_address: str = RAY_ADDRESS,
+    json_output: bool = json_option("Print JSON (schema: affordgrasp/data/prediction.schema.json); with --bag one line per message."),
 ) -> None:
     """Attributes, ranked affordances with their explanation, and affordance-constrained grasp poses."""
     with reported_errors():
-        modes = [name for name, value in (("--cloud", cloud), ("--batch", batch), ("--bag", bag)) if value is not None]
-        if len(modes) != 1:
-            raise InputError("expected exactly one of --cloud FILE, --batch DIR or --bag BAG, got "
-                             + (" and ".join(modes) if modes else "none"))
-        if scene is not None and room is not None:
-            raise InputError("expected --scene or --room, got both")
-        if out is not None and batch is None:
-            raise InputError("expected --out only with --batch")
-        if batch is None and (workers is not None or ray_address is not None):
-            raise InputError("expected --workers and --ray-address only with --batch")
-        if plane is not None and no_plane:
-            raise InputError("expected --plane or --no-plane, got both")
-        if bag is None:
-            given = [name for name, value in (("--cloud-topic", cloud_topic), ("--image-topic", image_topic),
-                                              ("--out-bag", out_bag), ("--ros", ros), ("--storage", storage))
-                     if value is not None]
-            if given:
-                raise InputError(f"expected {', '.join(given)} only with --bag, got them with {modes[0]}")
-        if batch is not None:
-            given = [name for name, value in (("--image", image), ("--scene", scene), ("--viewpoint", viewpoint),
-                                              ("--plane", plane), ("--up", up)) if value is not None]
-            given += [name for name, on in (("--frame", frame != "camera"), ("--units", units is not Units.auto),
-                                            ("--no-plane", no_plane)) if on]
-            if given:
-                raise InputError(f"expected no {', '.join(given)} with --batch (each view brings its own), got them")
-        if bag is not None:
-            given = [name for name, value in (("--image", image), ("--scene", scene)) if value is not None]
-            given += ["--frame"] if frame != "camera" else []
-            if given:
-                raise InputError(f"expected no {', '.join(given)} with --bag (each message brings its own), got them")
-            if cloud_topic is None:
-                raise InputError("expected --cloud-topic TOPIC with --bag, got none")
-        ros_version = _out_bag_version(out_bag, ros, storage)
-        if batch is not None:
+        mode = _mode(ctx)
+        if mode == "--batch":
             from affordgrasp.batch.jobs import PipelineSpec
 
             spec = PipelineSpec(kb_path=kb_path, model_path=model_path, reasoner=reasoner.value, hand=hand)
-            _batch(spec, _executor(executor, workers, ray_address), batch, out, room, seed, json_output)
+            _batch(spec, executor(executor_name, workers, ray_address), batch, out, room, seed, json_output)
             return
+        ros_version = None if out_bag is None else _out_bag_version(out_bag, ros, storage)
         pipeline = _pipeline(kb_path, model_path, reasoner, hand, units, find_plane=not no_plane)
-        if bag is not None:
+        up_m = None if up is None else parse_point(up, option="--up")
+        if mode == "--bag":
             _bag(pipeline, bag, cloud_topic=cloud_topic, image_topic=image_topic, out_bag=out_bag,
                  ros_version=ros_version, storage=(storage or Storage.sqlite3).value, room=room,
-                 viewpoint=np.zeros(3) if viewpoint is None else _parse_point(viewpoint), plane=_plane(plane),
-                 up=None if up is None else _parse_point(up, option="--up"), seed=seed, json_output=json_output)
+                 viewpoint=np.zeros(3) if viewpoint is None else parse_point(viewpoint), plane=_plane(plane),
+                 up=up_m, seed=seed, json_output=json_output)
             return
-        data, camera, _ = _load(cloud, units, viewpoint, raw=False)
+        data, camera, _ = load_cloud(cloud, units, viewpoint, raw=False)
         result = pipeline.predict(data.points_m, colors_rgb=data.colors_rgb, image=_image(image), scene=_image(scene),
-                                  room=room, viewpoint=camera, support_plane=_plane(plane),
-                                  up=None if up is None else _parse_point(up, option="--up"), frame_id=frame, name=cloud.stem,
-                                  rng=np.random.default_rng(seed))
+                                  room=room, viewpoint=camera, support_plane=_plane(plane), up=up_m, frame_id=frame,
+                                  name=cloud.stem, rng=np.random.default_rng(seed))
     payload = result.to_dict()
     if json_output:
         print_json(payload)
@@ -194,14 +224,12 @@ def _print(payload: dict[str, Any]) -> None:
                   + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in payload["timings_s"].items()))
 
 
-def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | None, seed: int,
+def _batch(spec: Any, run_on: Any, root: Path, out: Path | None, room: str | None, seed: int,
            json_output: bool) -> None:
     from affordgrasp.batch.jobs import predict_views
 
     with progress_bar() as progress:
-        task = progress.add_task("predicting", total=None)
-        results = predict_views(root, spec, executor=executor, room=room, seed=seed,
-                                progress=lambda done, total: progress.update(task, completed=done, total=total))
+        results = predict_views(root, spec, executor=run_on, room=room, seed=seed, progress=staged_progress(progress))
     lines, failed = [], []
     for result in results:
         name = result.item.view.rgb_path.name
@@ -223,13 +251,8 @@ def _batch(spec: Any, executor: Any, root: Path, out: Path | None, room: str | N
         console.print(f"{len(lines)} of {len(results)} views predicted" + (f" -> {out}" if out else ""))
 
 
-def _out_bag_version(out_bag: Path | None, ros: RosVersion | None, storage: Storage | None) -> int | None:
+def _out_bag_version(out_bag: Path, ros: RosVersion | None, storage: Storage | None) -> int:
     """The ROS version of --out-bag: --ros, else told by its name (ROS 1 bags end in .bag)."""
-    if out_bag is None:
-        given = [name for name, value in (("--ros", ros), ("--storage", storage)) if value is not None]
-        if given:
-            raise InputError(f"expected {', '.join(given)} only with --out-bag, got no --out-bag")
-        return None
     version = int(ros.value) if ros is not None else (1 if out_bag.suffix == ".bag" else 2)
     if version == 1 and storage is not None:
         raise InputError(f"expected --storage only for a ROS 2 --out-bag, got it with ROS 1 bag {out_bag.name}")
@@ -280,8 +303,9 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
     if out_bag is None:
         predicted = sum(1 for _ in predictions())
     else:
-        predicted = write_result_bag(out_bag, predictions(), ros_version=ros_version, storage=storage,
-                                     hand=pipeline.hand)
+        with writing(out_bag):
+            predicted = write_result_bag(out_bag, predictions(), ros_version=ros_version, storage=storage,
+                                         hand=pipeline.hand)
     cloud_skips = sum(s.topic == cloud_topic for s in observations.skipped)
     summary = (f"{predicted} of {observations.messages} messages predicted ({cloud_skips} skipped, {len(failed)} failed"
                + (f", {len(observations.skipped) - cloud_skips} images skipped" if image_topic else "") + ")"
@@ -294,7 +318,7 @@ def _bag_line(observation: Any, result: Any, json_output: bool) -> None:
     if json_output:
         line = {"index": observation.index, "stamp_ns": observation.stamp_ns, "frame_id": observation.frame_id,
                 "image_stamp_ns": observation.image_stamp_ns, **result.to_dict()}
-        sys.stdout.write(json.dumps(_jsonable(line), allow_nan=False) + "\n")
+        sys.stdout.write(json.dumps(jsonable(line), allow_nan=False) + "\n")
         sys.stdout.flush()
         return
     after = result.grasps.after

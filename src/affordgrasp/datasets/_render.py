@@ -4,13 +4,12 @@ Frames and conventions
 ----------------------
 - Table frame: z up, the table top is the plane z = 0, the object stands on it centred on the
   z axis. Metres.
-- Camera frame: OpenCV (x right, y down, z forward along the optical axis). Metres.
-  ``cam2table`` is the (4, 4) homogeneous pose of the camera in the table frame, so
-  ``p_table = cam2table[:3, :3] @ p_cam + cam2table[:3, 3]``.
-- Pixels: OpenCV, the centre of pixel ``(u, v)`` (column, row) is at ``(u, v)``, and each
-  rendered pixel is the ray through its centre, so back-projection uses ``(u - cx) / fx``. PyBullet's own matrices are
-  OpenGL ones (camera looking down -z, column-major lists); they are built here from the OpenCV
-  pose and intrinsics, never the other way round.
+- Camera frame, poses and pixels: those of :mod:`affordgrasp.geometry.camera` (OpenCV axes,
+  ``cam2table`` maps camera-frame points to the table frame, pixel ``(u, v)`` centred at
+  ``(u, v)``). Each rendered pixel is the ray through its centre, so the geometry module's
+  back-projection inverts the rendering. PyBullet's own matrices are OpenGL ones (camera
+  looking down -z, column-major lists); they are built here from the OpenCV pose and
+  intrinsics, never the other way round.
 
 Camera: the intrinsics default to the Microsoft Kinect v1 / PrimeSense color-depth numbers that
 ROS's ``openni`` driver and the TUM RGB-D benchmark use (640 x 480, fx = fy = 525 px,
@@ -47,12 +46,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from affordgrasp.errors import DatasetError, InputError
+from affordgrasp.geometry.camera import CameraIntrinsics, pixel_rays
 
 if TYPE_CHECKING:
     from affordgrasp.datasets._assets import ObjectAsset
 
 __all__ = [
-    "CameraIntrinsics",
     "KINECT_V1",
     "DepthNoiseModel",
     "RenderSettings",
@@ -60,86 +59,11 @@ __all__ = [
     "RgbdImage",
     "PlacedObject",
     "TabletopScene",
-    "look_at_cam2table",
+    "projection_matrix_gl",
     "viewing_distance_m",
-    "backproject",
-    "transform_points",
 ]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in the OpenCV convention (pixel centres at integer coordinates).
-
-    Attributes
-    ----------
-    width, height
-        Image size, pixels.
-    fx, fy
-        Focal lengths, pixels.
-    cx, cy
-        Principal point, pixels (OpenCV: the centre of the top-left pixel is (0, 0)).
-    """
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def __post_init__(self) -> None:
-        if self.width < 1 or self.height < 1:
-            raise InputError(f"expected a positive image size, got {self.width}x{self.height}")
-        if not (self.fx > 0 and self.fy > 0):
-            raise InputError(f"expected positive focal lengths, got fx={self.fx}, fy={self.fy}")
-
-    @property
-    def matrix(self) -> NDArray[np.float64]:
-        """(3, 3) float: the camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @property
-    def vertical_fov_rad(self) -> float:
-        """Vertical field of view, radians (for a centred principal point)."""
-        return float(2.0 * np.arctan(self.height / (2.0 * self.fy)))
-
-    def scaled(self, factor: float) -> CameraIntrinsics:
-        """The same camera at ``factor`` times the resolution (e.g. 0.5 for 320 x 240)."""
-        width, height = round(self.width * factor), round(self.height * factor)
-        sx, sy = width / self.width, height / self.height
-        return CameraIntrinsics(width, height, self.fx * sx, self.fy * sy,
-                                (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5)
-
-    def cropped(self, u0: int, v0: int, width: int, height: int) -> CameraIntrinsics:
-        """Intrinsics of the ``width`` x ``height`` crop whose top-left pixel is ``(u0, v0)``."""
-        return CameraIntrinsics(width, height, self.fx, self.fy, self.cx - u0, self.cy - v0)
-
-    def projection_matrix_gl(self, near_m: float, far_m: float) -> list[float]:
-        """PyBullet's projection matrix for these intrinsics: 16 floats, column-major.
-
-        Maps OpenGL camera coordinates (x right, y up, looking down -z) to clip space so that
-        pixel ``(u, v)`` of the rendered image is the ray through OpenCV pixel ``(u, v)``.
-        """
-        w, h = self.width, self.height
-        # TinyRenderer samples pixel (u, v) at the integer point (u, h - 1 - v) of its bottom-up
-        # raster, not at the pixel centre; in top-down continuous coordinates that is (u, v + 1).
-        # Placing the principal point there makes each sample the OpenCV ray of (u, v).
-        cxc, cyc = self.cx, self.cy + 1.0
-        proj = np.array([
-            [2.0 * self.fx / w, 0.0, 1.0 - 2.0 * cxc / w, 0.0],
-            [0.0, 2.0 * self.fy / h, 2.0 * cyc / h - 1.0, 0.0],
-            [0.0, 0.0, -(far_m + near_m) / (far_m - near_m), -2.0 * far_m * near_m / (far_m - near_m)],
-            [0.0, 0.0, -1.0, 0.0],
-        ])
-        return proj.T.reshape(-1).tolist()
-
-    def to_dict(self) -> dict[str, float | int]:
-        """``{width, height, fx, fy, cx, cy}``."""
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy}
 
 
 KINECT_V1 = CameraIntrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
@@ -388,39 +312,25 @@ def _pose_matrix(position: Sequence[float], quaternion_xyzw: Sequence[float]) ->
     return pose
 
 
-def look_at_cam2table(target_table: NDArray[np.floating], distance_m: float, elevation_rad: float,
-                      azimuth_rad: float) -> NDArray[np.float64]:
-    """Pose of a camera on a sphere around ``target_table``, looking at it with no roll.
+def projection_matrix_gl(intrinsics: CameraIntrinsics, near_m: float, far_m: float) -> list[float]:
+    """PyBullet's projection matrix for ``intrinsics``: 16 floats, column-major.
 
-    Parameters
-    ----------
-    target_table
-        (3,) float, metres, table frame: the point the optical axis goes through.
-    distance_m
-        Camera-to-target distance, metres (> 0).
-    elevation_rad
-        Angle of the camera above the table plane, radians, in (0, pi/2).
-    azimuth_rad
-        Angle about the table's z axis from its x axis, radians.
-
-    Returns
-    -------
-    (4, 4) float: ``cam2table``, OpenCV camera axes (x right, y down, z forward).
+    Maps OpenGL camera coordinates (x right, y up, looking down -z) to clip space so that
+    pixel ``(u, v)`` of the rendered image is the ray through OpenCV pixel ``(u, v)``;
+    ``near_m`` and ``far_m`` are the clipping planes, metres.
     """
-    if not (distance_m > 0):
-        raise InputError(f"expected a positive camera distance in metres, got {distance_m}")
-    if not (0 < elevation_rad < np.pi / 2):
-        raise InputError(f"expected an elevation in (0, pi/2) radians, got {elevation_rad}")
-    target = np.asarray(target_table, dtype=np.float64).reshape(3)
-    ce, se = np.cos(elevation_rad), np.sin(elevation_rad)
-    eye = target + distance_m * np.array([ce * np.cos(azimuth_rad), ce * np.sin(azimuth_rad), se])
-    forward = (target - eye) / distance_m
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    cam2table = np.eye(4)
-    cam2table[:3, 0], cam2table[:3, 1], cam2table[:3, 2], cam2table[:3, 3] = right, down, forward, eye
-    return cam2table
+    w, h = intrinsics.width, intrinsics.height
+    # TinyRenderer samples pixel (u, v) at the integer point (u, h - 1 - v) of its bottom-up
+    # raster, not at the pixel centre; in top-down continuous coordinates that is (u, v + 1).
+    # Placing the principal point there makes each sample the OpenCV ray of (u, v).
+    cxc, cyc = intrinsics.cx, intrinsics.cy + 1.0
+    proj = np.array([
+        [2.0 * intrinsics.fx / w, 0.0, 1.0 - 2.0 * cxc / w, 0.0],
+        [0.0, 2.0 * intrinsics.fy / h, 2.0 * cyc / h - 1.0, 0.0],
+        [0.0, 0.0, -(far_m + near_m) / (far_m - near_m), -2.0 * far_m * near_m / (far_m - near_m)],
+        [0.0, 0.0, -1.0, 0.0],
+    ])
+    return proj.T.reshape(-1).tolist()
 
 
 def viewing_distance_m(radius_m: float, intrinsics: CameraIntrinsics, *,
@@ -431,49 +341,10 @@ def viewing_distance_m(radius_m: float, intrinsics: CameraIntrinsics, *,
     return float(max(settings.min_distance_m, radius_m / np.sin(half_angle)))
 
 
-def transform_points(pose: NDArray[np.floating], points: NDArray[np.floating]) -> NDArray[np.float64]:
-    """Apply a (4, 4) homogeneous ``pose`` to (n, 3) ``points``; returns (n, 3) float."""
-    pose = np.asarray(pose, dtype=np.float64)
-    return np.asarray(points, dtype=np.float64) @ pose[:3, :3].T + pose[:3, 3]
-
-
-def _pixel_rays(intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
-    """(h, w, 3) float: the ray through each pixel centre scaled to unit depth (z = 1)."""
-    u = (np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx
-    v = (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy
-    uu, vv = np.meshgrid(u, v)
-    return np.stack([uu, vv, np.ones_like(uu)], axis=-1)
-
-
-def backproject(depth_m: NDArray[np.floating], mask: NDArray[np.bool_],
-                intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
-    """Points of the masked pixels with a depth reading.
-
-    Parameters
-    ----------
-    depth_m
-        (h, w) float, metres along the optical axis, 0 = no reading.
-    mask
-        (h, w) bool, the pixels to keep.
-    intrinsics
-        The image's intrinsics (OpenCV pixel centres).
-
-    Returns
-    -------
-    (n, 3) float, metres, camera frame, in row-major pixel order.
-    """
-    depth = np.asarray(depth_m, dtype=np.float64)
-    expected = (intrinsics.height, intrinsics.width)
-    if depth.shape != expected or mask.shape != expected:
-        raise InputError(f"expected depth and mask of shape {expected}, got {depth.shape} and {mask.shape}")
-    keep = mask & (depth > 0)
-    return _pixel_rays(intrinsics)[keep] * depth[keep][:, None]
-
-
 def _incidence_angle_rad(depth_m: NDArray[np.float64], intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
     """(h, w) float, radians: angle between each pixel's ray and the surface normal estimated
     from the depth image's gradients (large at depth edges, where the model is capped)."""
-    rays = _pixel_rays(intrinsics)
+    rays = pixel_rays(intrinsics)
     points = rays * depth_m[..., None]
     normals = np.cross(np.gradient(points, axis=1), np.gradient(points, axis=0))
     norm = np.linalg.norm(normals, axis=-1) * np.linalg.norm(rays, axis=-1)
@@ -569,7 +440,7 @@ class TabletopScene:
         _, _, rgba, zbuffer, seg = self._p.getCameraImage(
             intrinsics.width, intrinsics.height,
             viewMatrix=view.T.reshape(-1).tolist(),
-            projectionMatrix=intrinsics.projection_matrix_gl(s.near_m, s.far_m),
+            projectionMatrix=projection_matrix_gl(intrinsics, s.near_m, s.far_m),
             lightDirection=list(s.light_direction), shadow=int(s.shadow),
             renderer=self._p.ER_TINY_RENDERER, physicsClientId=self._client)
         shape = (intrinsics.height, intrinsics.width)

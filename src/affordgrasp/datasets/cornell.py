@@ -16,7 +16,7 @@ Rectangle convention (the data set's readme): the first two vertices define the 
 the gripper plate, and vertices go counter-clockwise. So edge v0->v1 lies along a plate
 and edge v1->v2 is the distance between the plates. A :class:`LabelledRectangle` keeps the
 four vertices as the file gives them; the metric's rectangle
-(:meth:`affordgrasp.evaluation.cornell_metric.GraspRectangle.from_corners`) reads them as a
+(:meth:`affordgrasp.evaluation.rectangles.GraspRectangle.from_corners`) reads them as a
 centre, the opening |v1 - v2|, the plate length |v0 - v1| and the closing direction v1->v2
 (image axes: x right, y down, so a positive angle turns clockwise on screen). A rectangle
 with a NaN vertex (the data set has some) is dropped whole.
@@ -40,8 +40,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from affordgrasp.datasets._inspect import InspectReport, Skipped, Split, image_problem, load_image_array
+from affordgrasp.datasets._inspect import InspectReport, Skipped, Split
 from affordgrasp.errors import DatasetError, InputError
+from affordgrasp.io.images import image_problem, load_image_array
 
 if TYPE_CHECKING:
     from affordgrasp.io.clouds import Cloud

@@ -87,11 +87,12 @@ from types import MappingProxyType
 
 import numpy as np
 
-from affordgrasp.datasets._inspect import Skipped, load_image_array
+from affordgrasp.datasets._inspect import Skipped
 from affordgrasp.datasets.builtin import load_builtin
 from affordgrasp.datasets.mit67 import read_mit67
 from affordgrasp.datasets.washington import read_washington
 from affordgrasp.errors import DatasetError, UnknownLabelError
+from affordgrasp.io.images import load_image_array
 from affordgrasp.knowledge.schema import default_schema
 
 __all__ = ["FORMATS", "LabelledImage", "LabelledImageSet", "labelled_images", "washington_attributes"]
@@ -110,7 +111,8 @@ Labels = Mapping[str, str]
 
 @dataclass(frozen=True)
 class LabelledImage:
-    """One RGB image and the attribute entities it shows.
+    """One RGB image and the attribute entities it shows: a
+    :class:`~affordgrasp.perception.training.TrainingImage`, what attribute heads train on.
 
     Attributes
     ----------

@@ -29,11 +29,10 @@ from affordgrasp.datasets._inspect import (
     InspectReport,
     Skipped,
     Split,
-    image_problem,
     list_folder,
-    load_image_array,
 )
 from affordgrasp.errors import DatasetError
+from affordgrasp.io.images import image_problem, load_image_array
 
 __all__ = [
     "ENVIRONMENT_BY_CLASS",

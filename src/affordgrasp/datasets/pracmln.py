@@ -19,7 +19,8 @@ and predicates whose arity is not 2 -- a record is ``predicate(entity,value)``. 
 rejected line drops the database (``---`` block) it is in; the rest of the file is kept.
 
 Each database yields one :class:`EvidenceRecord` per entity (first argument), in order
-of first appearance.
+of first appearance; :func:`observations_from_evidence` turns records into the knowledge
+base's labelled observations.
 """
 
 from __future__ import annotations
@@ -27,15 +28,20 @@ from __future__ import annotations
 import logging
 import re
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 
-from affordgrasp.datasets._inspect import InspectReport, Skipped
-from affordgrasp.errors import DatasetError
+import numpy as np
 
-__all__ = ["EvidenceDatabase", "EvidenceRecord", "inspect_pracmln", "parse_evidence", "read_evidence"]
+from affordgrasp.datasets._inspect import InspectReport, Skipped
+from affordgrasp.errors import DatasetError, UnknownLabelError
+from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
+from affordgrasp.knowledge.schema import Attribute, Schema
+
+__all__ = ["EvidenceDatabase", "EvidenceRecord", "inspect_pracmln", "observations_from_evidence", "parse_evidence",
+           "read_evidence"]
 
 logger = logging.getLogger(__name__)
 
@@ -269,3 +275,61 @@ def inspect_pracmln(path: Path, *, verify: bool = False) -> InspectReport:
         "entities": len({r.entity for r in database.records}),
     }
     return InspectReport("pracmln", counts, dict(sorted(labels.items())), database.skipped)
+
+
+def _posterior_from_truths(attribute: Attribute, truths: Mapping[str, float], where: str) -> AttributePosterior | None:
+    """Soft evidence -> distribution: the given truths, with what is left of 1 shared among the
+    entities not mentioned (explicitly false ones get 0)."""
+    p = np.array([truths.get(e, np.nan) for e in attribute.entities])
+    given = ~np.isnan(p)
+    total = float(np.nansum(p))
+    if total <= 0.0 and not np.any(~given):
+        return None  # every entity is said to be false: no usable evidence
+    if total < 1.0 and np.any(~given):
+        p[~given] = (1.0 - total) / np.count_nonzero(~given)
+    else:
+        p[~given] = 0.0
+    p = p / p.sum()
+    facts = ", ".join(f"{e}={truths[e]:g}" for e in attribute.entities if e in truths)
+    return AttributePosterior(attribute.name, attribute.entities, p, "evidence", f"{where}: {facts}")
+
+
+def observations_from_evidence(schema: Schema, records: Iterable[EvidenceRecord]) -> list[LabelledObservation]:
+    """One labelled observation per evidence record, in order.
+
+    Attributes a record does not mention are missing; a value outside the schema raises
+    :class:`UnknownLabelError` naming it; predicates the schema does not know (a grasp region,
+    say) are ignored with one warning listing them.
+    """
+    ignored: set[str] = set()
+    out = []
+    for record in records:
+        where = f"{record.source} database {record.database} entity {record.entity!r}"
+        by_predicate: dict[str, dict[str, float]] = {}
+        for (predicate, value), truth in record.truth.items():
+            by_predicate.setdefault(predicate, {})[value] = truth
+        posteriors = {}
+        affordances: dict[str, float] = {}
+        for predicate, truths in by_predicate.items():
+            if predicate == schema.affordance_predicate:
+                unknown = sorted(set(truths) - set(schema.affordances))
+                if unknown:
+                    raise UnknownLabelError(f"{where}: expected affordances in {', '.join(schema.affordances)}, "
+                                            f"got unknown {', '.join(map(repr, unknown))}")
+                affordances.update(truths)
+                continue
+            attribute = schema.attribute_of_predicate(predicate)
+            if attribute is None:
+                ignored.add(predicate)
+                continue
+            unknown = sorted(set(truths) - set(attribute.entities))
+            if unknown:
+                raise UnknownLabelError(f"{where}: expected {attribute.name} in {', '.join(attribute.entities)}, "
+                                        f"got unknown {', '.join(map(repr, unknown))}")
+            posterior = _posterior_from_truths(attribute, truths, where)
+            if posterior is not None:
+                posteriors[attribute.name] = posterior
+        out.append(LabelledObservation(Observation(posteriors, record.entity), affordances))
+    if ignored:
+        logger.warning("ignored predicates the schema %r does not know: %s", schema.name, ", ".join(sorted(ignored)))
+    return out

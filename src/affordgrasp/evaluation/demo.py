@@ -17,7 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,20 +25,26 @@ from typing import Any
 import numpy as np
 
 from affordgrasp.batch.jobs import predict_builtin_view
+from affordgrasp.datasets.annotations import observations_from_annotations
 from affordgrasp.datasets.builtin import BuiltinDataset
 from affordgrasp.datasets.labelled import labelled_images
 from affordgrasp.errors import DatasetError
 from affordgrasp.evaluation.tables import MISSING, format_percent
-from affordgrasp.geometry.hand import HandProfile, hand_superquadric
+from affordgrasp.geometry.hand import HandProfile
+from affordgrasp.geometry.poses import hand_superquadric
+from affordgrasp.geometry.scoring import RankedRegion
 from affordgrasp.geometry.slabs import central_slabs
-from affordgrasp.knowledge.evidence import observations_from_annotations
+from affordgrasp.io.files import make_dirs
 from affordgrasp.knowledge.kb import KnowledgeBase
 from affordgrasp.knowledge.schema import default_schema
 from affordgrasp.knowledge.store import load_kb, save_kb
-from affordgrasp.perception.backbone import Backbone, CachedBackbone, EfficientNetLite0, FeatureCache
+from affordgrasp.perception.backbone import Backbone, EfficientNetLite0
+from affordgrasp.perception.cache import CachedBackbone, FeatureCache
 from affordgrasp.perception.heads import AttributeModel
 from affordgrasp.perception.training import extract_features, train_attribute_model
-from affordgrasp.pipeline.core import Pipeline, PredictionResult, RankedRegion
+from affordgrasp.pipeline.core import Pipeline
+from affordgrasp.pipeline.result import PredictionResult
+from affordgrasp.progress import Progress
 from affordgrasp.report.html import write_report
 from affordgrasp.report.model import Mesh, ReportObject, ReportRegion, ReportTable
 
@@ -46,7 +52,6 @@ __all__ = ["DemoObject", "DemoSummary", "run_demo", "report_object"]
 
 logger = logging.getLogger(__name__)
 
-Progress = Callable[[str, int, int], None]
 #: Elevation of the views shown in the report, degrees.
 REPORT_ELEVATION_DEG = 45.0
 # Regions per list drawn in the report; hands drawn for the best few after the constraint.
@@ -115,11 +120,11 @@ def _models(dataset: BuiltinDataset, models_dir: Path, backbone: Backbone,
             logger.warning("retraining: %s", exc)
     images = [i for i in labelled_images("builtin", dataset.root).images if i.split == "train"]
     features, _ = extract_features(backbone, images,
-                                   progress=None if progress is None else lambda d, t: progress("features", d, t))
+                                   progress=progress)
     model = train_attribute_model(schema, images, features, backbone_name=backbone.name,
                                   training={"format": "builtin", "split": "train", "data_digest": digest})
     kb = KnowledgeBase(schema).fit(observations_from_annotations(schema, split="train"))
-    models_dir.mkdir(parents=True, exist_ok=True)
+    make_dirs(models_dir)
     model.save(model_path)
     save_kb(kb, kb_path)
     return model, kb, model_path, kb_path, True
@@ -160,7 +165,11 @@ def report_object(result: PredictionResult, *, rgb: np.ndarray | None, hand: Han
 
 def run_demo(dataset: BuiltinDataset, out_dir: Path, *, models_dir: Path, cache_dir: Path, seed: int = 0,
              progress: Progress | None = None) -> DemoSummary:
-    """Train (or reuse) the models, run the pipeline on the held-out views, write the report."""
+    """Train (or reuse) the models, run the pipeline on the held-out views, write the report.
+
+    ``progress`` is called with the stages ``"features"`` (per training image, only when the
+    heads are trained), ``"predicting"`` (per held-out view) and ``"report"`` (per object shown).
+    """
     backbone = CachedBackbone(EfficientNetLite0(), FeatureCache(cache_dir))
     model, kb, model_path, kb_path, trained = _models(dataset, models_dir, backbone, progress)
     pipeline = Pipeline(kb, model=model, backbone=backbone)
@@ -193,7 +202,7 @@ def run_demo(dataset: BuiltinDataset, out_dir: Path, *, models_dir: Path, cache_
     summary = DemoSummary(out_dir / "index.html", tuple(outcomes), model_path, kb_path, trained)
     tables = _tables(summary)
     write_report(out_dir, shown, title="affordgrasp: held-out objects of the built-in data set", tables=tables,
-                 progress=None if progress is None else lambda d, t: progress("report", d, t))
+                 progress=progress)
     return summary
 
 

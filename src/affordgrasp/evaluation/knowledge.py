@@ -27,7 +27,7 @@ is among its three best.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +47,7 @@ from affordgrasp.perception.heads import HeadOptions
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
 from affordgrasp.perception.sources import environment_from_room
 from affordgrasp.perception.training import train_attribute_model
+from affordgrasp.progress import Progress
 
 __all__ = ["ENVIRONMENT_CONDITIONS", "EvaluationItem", "KBEvaluation", "AffordanceScore", "ViewResult", "evaluate_kb",
            "items_from_builtin", "items_from_washington", "superquadric_fits"]
@@ -57,7 +58,6 @@ ENVIRONMENT_CONDITIONS = ("none", "head", "room")
 #: The thesis's figures (table 4.2; figure 4.8 without / with environment), for reports.
 THESIS_ATTRIBUTE_ACCURACY = {"shape": 0.9571, "texture": 0.9883, "category": 0.9991, "environment": 0.7650}
 THESIS_AFFORDANCE_ACCURACY = {"none": 0.9257, "with": 0.9681}
-Progress = Callable[[str, int, int], None]
 
 
 @dataclass(frozen=True)
@@ -218,7 +218,9 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
 
     ``images``, ``features``, ``imagenet_probs`` and ``fits`` (the superquadric fitted to each
     view's cloud, None where the fit failed or the view has no cloud: then shape has no
-    superquadric source) are row for row over ``items``.
+    superquadric source) are row for row over ``items``. ``progress`` is called with the
+    stages ``"training heads"`` (per fold, then once for the heads on all of train) and
+    ``"knowledge base"`` (per environment condition).
     """
     from sklearn.model_selection import GroupKFold
 
@@ -307,7 +309,8 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
 
 def superquadric_fits(dataset: BuiltinDataset, *, seed: int = 0,
                      progress: Progress | None = None) -> list[SuperquadricFit | None]:
-    """The superquadric fitted to every view's cloud (None where the view cannot be fitted)."""
+    """The superquadric fitted to every view's cloud (None where the view cannot be fitted);
+    ``progress("fitting superquadrics", done, total)`` after each view."""
     from affordgrasp.pipeline.core import fit_cloud
 
     out: list[SuperquadricFit | None] = []

@@ -1,4 +1,4 @@
-"""The files ``affordgrasp evaluate`` writes: tables as Markdown and CSV, figures as PNG."""
+"""The files ``affordgrasp evaluate kb`` writes: tables as Markdown and CSV, figures as PNG."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from affordgrasp.evaluation.thesis_figures import (
 )
 from affordgrasp.evaluation.knowledge import KBEvaluation
 from affordgrasp.evaluation.tables import affordance_table, attribute_table, write_table, zero_shot_table
+from affordgrasp.io.files import make_dirs
 
 __all__ = ["write_kb_outputs"]
 
@@ -20,8 +21,7 @@ def write_kb_outputs(evaluation: KBEvaluation, out_dir: str | Path) -> dict[str,
     """Table 4.2, the figure 4.8 numbers and the 5.2 zero-shot table (``.md`` + ``.csv``),
     figures 4.7-4.10 (``.png``)
     into ``out_dir`` (created); returns name -> path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_dirs(Path(out_dir))
     written: dict[str, Path] = {}
     for name, table in (("table_4_2_attributes", attribute_table(evaluation)),
                         ("figure_4_8_affordances", affordance_table(evaluation)),

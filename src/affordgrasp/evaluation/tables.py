@@ -16,7 +16,6 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
-from affordgrasp.errors import InputError
 from affordgrasp.evaluation.knowledge import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY, KBEvaluation
 from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.report.model import ReportTable as Table

@@ -7,11 +7,12 @@ Each figure has a function returning its numbers and one drawing them:
 - figure 4.9, affordance probabilities: :func:`true_affordance_probs`, :func:`affordance_boxplots`;
 - figure 4.10, parallel coordinates: :func:`standardised_posteriors`, :func:`parallel_coordinates`.
 
-The attribute posteriors are those of :attr:`ViewResult.observation`: the fused shape, texture
-and category posteriors and the environment head's. A view's annotation
-(:attr:`ViewResult.truth`, the layout of the built-in annotation table) names one entity per
-attribute, and two rooms (``environments``, most likely first) and one or more affordances
-(``affordances``, most likely first).
+The evaluation is a :class:`~affordgrasp.evaluation.knowledge.KBEvaluation`. The attribute
+posteriors are those of each view's :attr:`~affordgrasp.evaluation.knowledge.ViewResult.observation`:
+the fused shape, texture and category posteriors and the environment head's. A view's
+annotation (:attr:`~affordgrasp.evaluation.knowledge.ViewResult.truth`, the layout of the
+built-in annotation table) names one entity per attribute, and two rooms (``environments``,
+most likely first) and one or more affordances (``affordances``, most likely first).
 
 Drawing uses matplotlib's Agg canvas on a figure of its own (pyplot and the global backend are
 left alone), so the same evaluation gives the same bytes. Files are written atomically.

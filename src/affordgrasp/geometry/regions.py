@@ -15,7 +15,7 @@ Each region gets a score in ``(0, 1]``, the product of two shares::
 largest neighbour count of any candidate, so the first factor says how much of the dense
 surface the region holds and the second how dense it is compared with the densest spot.
 Both are invariant to rigid motions of the cloud. The score is geometry only; affordance
-and clearance terms are meant to be combined with it, not folded into it.
+and clearance terms are combined with it, not folded into it (:mod:`affordgrasp.geometry.scoring`).
 """
 
 from __future__ import annotations

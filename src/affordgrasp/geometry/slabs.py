@@ -14,7 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from affordgrasp._checks import as_unit_vector
 from affordgrasp.errors import InputError
+from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.geometry.superquadric import Superquadric
 
 __all__ = ["SlabOptions", "vertical_axis", "slab_indices", "central_slabs", "sector_indices"]
@@ -48,15 +50,7 @@ class SlabOptions:
             raise InputError(f"expected sector_rad in (0, 2 pi], got {self.sector_rad!r}")
 
 
-def _unit(vector: ArrayLike, what: str) -> NDArray[np.float64]:
-    v = np.asarray(vector, dtype=np.float64)
-    norm = float(np.linalg.norm(v)) if v.shape == (3,) else 0.0
-    if v.shape != (3,) or not np.isfinite(norm) or norm == 0.0:
-        raise InputError(f"expected {what} as a non-zero finite 3-vector, got {v.tolist()}")
-    return v / norm
-
-
-def vertical_axis(superquadric: Superquadric, *, support_normal: ArrayLike | None = None,
+def vertical_axis(superquadric: Superquadric, *, support_plane: SupportPlane | None = None,
                   up: ArrayLike | None = None) -> NDArray[np.float64]:
     """(3,) unit vector, cloud frame: the object's vertical.
 
@@ -64,12 +58,14 @@ def vertical_axis(superquadric: Superquadric, *, support_normal: ArrayLike | Non
     otherwise the superquadric axis closest to ``up`` (a hint of which way is up in the cloud
     frame, e.g. a robot base's z), signed to agree with it; with neither, the superquadric's z.
     """
-    if support_normal is not None:
-        return _unit(support_normal, "support_normal")
+    if support_plane is not None:
+        if not isinstance(support_plane, SupportPlane):
+            raise InputError(f"expected support_plane as a SupportPlane or None, got {type(support_plane).__name__}")
+        return as_unit_vector(support_plane.normal, "support_plane.normal")
     axes = superquadric.rotation.T  # rows: the object's axes in the cloud frame
     if up is None:
         return axes[2].copy()
-    hint = _unit(up, "up")
+    hint = as_unit_vector(up, "up")
     along = axes @ hint
     best = int(np.argmax(np.abs(along)))
     return axes[best] * np.sign(along[best])
@@ -80,7 +76,7 @@ def slab_indices(points_m: ArrayLike, axis: ArrayLike, *, n_slabs: int) -> NDArr
     points = np.asarray(points_m, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise InputError(f"expected (n, 3) points with n >= 1, got shape {points.shape}")
-    height = points @ _unit(axis, "axis")
+    height = points @ as_unit_vector(axis, "axis")
     low, span = height.min(), np.ptp(height)
     if span == 0.0:
         return np.zeros(len(points), dtype=np.int64)
@@ -98,7 +94,7 @@ def sector_indices(points_m: ArrayLike, centre_m: ArrayLike, axis: ArrayLike, *,
     ``axis`` (``round(2 pi / sector_rad)`` equal sectors, counted from an arbitrary but fixed
     direction)."""
     points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    u = _unit(axis, "axis")
+    u = as_unit_vector(axis, "axis")
     # A fixed reference perpendicular to the axis: the world axis least aligned with it.
     ref = np.eye(3)[int(np.argmin(np.abs(u)))]
     e1 = ref - (ref @ u) * u

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 from scipy.special import beta
 
+from affordgrasp._checks import as_vector
 from affordgrasp.errors import InputError
 from affordgrasp.geometry._sqmath import log_inside_outside, unit_normals
 
@@ -72,10 +73,10 @@ class Superquadric:
     translation: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
-        scale = _as_vector(self.scale, 3, "scale")
-        exponents = _as_vector(self.exponents, 2, "exponents")
+        scale = as_vector(self.scale, "scale", ravel=True)
+        exponents = as_vector(self.exponents, "exponents", size=2, ravel=True)
         rotation = np.array(self.rotation, dtype=np.float64)
-        translation = _as_vector(self.translation, 3, "translation")
+        translation = as_vector(self.translation, "translation", ravel=True)
         if np.any(scale < LIMITS.scale_min_m):
             raise InputError(f"expected semi-axes >= {LIMITS.scale_min_m} m, got {scale.tolist()}")
         if np.any(exponents < LIMITS.exponent_min - 1e-12) or np.any(
@@ -105,7 +106,7 @@ class Superquadric:
 
         Semi-axes and translation in metres, angles in radians (intrinsic Z-Y-X).
         """
-        lam = _as_vector(parameters, 11, "parameters")
+        lam = as_vector(parameters, "parameters", size=11, ravel=True)
         rotation = Rotation.from_euler("ZYX", lam[8:11]).as_matrix()
         return cls(scale=lam[0:3], exponents=lam[3:5], rotation=rotation, translation=lam[5:8])
 
@@ -352,10 +353,3 @@ def _stitch(lower: NDArray[np.int64], upper: NDArray[np.int64]) -> NDArray[np.in
     tris_arr = np.column_stack([a, c, b]).astype(np.int64)
     keep = (tris_arr[:, 0] != tris_arr[:, 1]) & (tris_arr[:, 1] != tris_arr[:, 2])
     return tris_arr[keep & (tris_arr[:, 0] != tris_arr[:, 2])]
-
-
-def _as_vector(value: ArrayLike, size: int, name: str) -> NDArray[np.float64]:
-    array = np.array(value, dtype=np.float64).reshape(-1)
-    if array.size != size or not np.all(np.isfinite(array)):
-        raise InputError(f"expected {name} as {size} finite numbers, got {np.asarray(value).tolist()}")
-    return array

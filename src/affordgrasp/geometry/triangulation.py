@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 import pythoncdt
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
+from affordgrasp._checks import as_points
 from affordgrasp.errors import DegenerateCloudError, InputError, UnitsError
 from affordgrasp.geometry.superquadric import Superquadric
 
@@ -186,7 +187,9 @@ def grasp_candidates(
     UnitsError
         The spacing is not small against the object (likely a unit mistake).
     """
-    observed = _as_points(observed_m)
+    observed = as_points(
+        np.empty((0, 3)) if observed_m is None else observed_m, min_points=0, name="observed points", finite=True
+    )
     _check_spacing(superquadric, options)
 
     model_m = superquadric.sample_surface(options.spacing_m)
@@ -307,25 +310,6 @@ def _unique_rows(triangles: NDArray[np.int64]) -> NDArray[np.int64]:
     keys.sort()
     keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
     return np.column_stack([keys // (n * n), (keys // n) % n, keys % n])
-
-
-def _as_points(observed_m: ArrayLike | None) -> NDArray[np.float64]:
-    if observed_m is None:
-        return np.empty((0, 3))
-    try:
-        points = np.asarray(observed_m, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(
-            f"expected observed points as an (n, 3) array of numbers, got {observed_m!r}"
-        ) from None
-    if points.size == 0:
-        return np.empty((0, 3))
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise InputError(f"expected observed points as an (n, 3) array, got shape {points.shape}")
-    bad = ~np.all(np.isfinite(points), axis=1)
-    if bad.any():
-        raise InputError(f"expected finite observed points, got {int(bad.sum())} rows with NaN or inf")
-    return points
 
 
 def _check_spacing(superquadric: Superquadric, options: CandidateOptions) -> None:

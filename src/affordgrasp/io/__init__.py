@@ -1,1 +1,1 @@
-"""Point clouds in and out, and their pre-processing."""
+"""File formats only: point clouds (PCD, PLY, NumPy, text), images, and writes that are atomic."""

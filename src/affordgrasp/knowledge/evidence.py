@@ -1,14 +1,13 @@
 """What the knowledge base reasons over: one posterior per attribute, some possibly missing.
 
-Perception turns pixels and geometry into :class:`AttributePosterior` values; an evidence
-database (pracmln ``.db``) turns into the same values, hard facts as one-hot vectors and soft
-facts as their truth values. The knowledge base never sees an image.
+Perception turns pixels and geometry into :class:`AttributePosterior` values; annotations and
+evidence databases are read into the same values (hard facts as one-hot vectors, soft facts
+as their truth values). The knowledge base never sees an image, nor a data-set format.
 """
 
 from __future__ import annotations
 
-import logging
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -16,15 +15,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from affordgrasp.datasets.pracmln import EvidenceRecord
 from affordgrasp.errors import InputError, UnknownLabelError
 from affordgrasp.knowledge.schema import Attribute, Schema
 
-__all__ = ["AttributePosterior", "Observation", "LabelledObservation", "observation_from_labels",
-           "observations_from_annotations",
-           "observations_from_evidence"]
-
-logger = logging.getLogger(__name__)
+__all__ = ["AttributePosterior", "Observation", "LabelledObservation", "observation_from_labels"]
 
 # Posteriors are normalised; this is how far from 1 a given vector's sum may be.
 _SUM_TOLERANCE = 1e-6
@@ -142,82 +136,3 @@ def observation_from_labels(schema: Schema, labels: Mapping[str, str | Sequence[
         schema.check_labels(attr_name, values)
         posteriors[attr_name] = AttributePosterior.one_hot(attribute, values, source=source)
     return Observation(posteriors, name)
-
-
-def _posterior_from_truths(attribute: Attribute, truths: Mapping[str, float], where: str) -> AttributePosterior | None:
-    """Soft evidence -> distribution: the given truths, with what is left of 1 shared among the
-    entities not mentioned (explicitly false ones get 0)."""
-    p = np.array([truths.get(e, np.nan) for e in attribute.entities])
-    given = ~np.isnan(p)
-    total = float(np.nansum(p))
-    if total <= 0.0 and not np.any(~given):
-        return None  # every entity is said to be false: no usable evidence
-    if total < 1.0 and np.any(~given):
-        p[~given] = (1.0 - total) / np.count_nonzero(~given)
-    else:
-        p[~given] = 0.0
-    p = p / p.sum()
-    facts = ", ".join(f"{e}={truths[e]:g}" for e in attribute.entities if e in truths)
-    return AttributePosterior(attribute.name, attribute.entities, p, "evidence", f"{where}: {facts}")
-
-
-def observations_from_evidence(schema: Schema, records: Iterable[EvidenceRecord]) -> list[LabelledObservation]:
-    """One labelled observation per evidence record, in order.
-
-    Attributes a record does not mention are missing; a value outside the schema raises
-    :class:`UnknownLabelError` naming it; predicates the schema does not know (a grasp region,
-    say) are ignored with one warning listing them.
-    """
-    ignored: set[str] = set()
-    out = []
-    for record in records:
-        where = f"{record.source} database {record.database} entity {record.entity!r}"
-        by_predicate: dict[str, dict[str, float]] = {}
-        for (predicate, value), truth in record.truth.items():
-            by_predicate.setdefault(predicate, {})[value] = truth
-        posteriors = {}
-        affordances: dict[str, float] = {}
-        for predicate, truths in by_predicate.items():
-            if predicate == schema.affordance_predicate:
-                unknown = sorted(set(truths) - set(schema.affordances))
-                if unknown:
-                    raise UnknownLabelError(f"{where}: expected affordances in {', '.join(schema.affordances)}, "
-                                            f"got unknown {', '.join(map(repr, unknown))}")
-                affordances.update(truths)
-                continue
-            attribute = schema.attribute_of_predicate(predicate)
-            if attribute is None:
-                ignored.add(predicate)
-                continue
-            unknown = sorted(set(truths) - set(attribute.entities))
-            if unknown:
-                raise UnknownLabelError(f"{where}: expected {attribute.name} in {', '.join(attribute.entities)}, "
-                                        f"got unknown {', '.join(map(repr, unknown))}")
-            posterior = _posterior_from_truths(attribute, truths, where)
-            if posterior is not None:
-                posteriors[attribute.name] = posterior
-        out.append(LabelledObservation(Observation(posteriors, record.entity), affordances))
-    if ignored:
-        logger.warning("ignored predicates the schema %r does not know: %s", schema.name, ", ".join(sorted(ignored)))
-    return out
-
-
-def observations_from_annotations(schema: Schema, *, split: str | None = None) -> list[LabelledObservation]:
-    """The built-in annotation table (``affordgrasp/data/builtin_objects.csv``) as labelled
-    observations, one per object (``split`` keeps only ``"train"`` or ``"test"`` objects)."""
-    from affordgrasp.datasets._assets import catalogue
-
-    out = []
-    for asset in catalogue():
-        annotation = asset.annotation
-        if split is not None and annotation.split != split:
-            continue
-        labels = {"shape": annotation.shape, "texture": annotation.texture, "category": annotation.category,
-                  "environment": list(annotation.environments)}
-        known = {k: v for k, v in labels.items() if k in schema.attribute_names}
-        schema.check_labels("affordance", annotation.affordances)
-        out.append(LabelledObservation(observation_from_labels(schema, known, name=asset.name),
-                                       {z: 1.0 for z in annotation.affordances}))
-    if not out:
-        raise UnknownLabelError(f"expected split 'train' or 'test', got {split!r}")
-    return out

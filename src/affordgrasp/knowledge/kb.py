@@ -46,7 +46,7 @@ from affordgrasp.errors import InputError, UnknownLabelError
 from affordgrasp.knowledge.evidence import LabelledObservation, Observation
 from affordgrasp.knowledge.schema import Schema
 
-__all__ = ["KnowledgeBase", "Prediction", "PathStep", "Contribution", "REASONERS", "builtin_knowledge_base"]
+__all__ = ["KnowledgeBase", "Prediction", "PathStep", "Contribution", "REASONERS"]
 
 Reasoner = Literal["bayes", "tree"]
 REASONERS: tuple[str, ...] = ("bayes", "tree")
@@ -377,13 +377,3 @@ class KnowledgeBase:
         return {"schema": self.schema.name, "observations": len(self.training_),
                 "entities": sum(len(a.entities) for a in self.schema.attributes) + len(self.schema.affordances),
                 "relations": len(self.relations()), "tree_leaves": int(self.tree_.get_n_leaves())}
-
-
-def builtin_knowledge_base(schema: Schema | None = None) -> KnowledgeBase:
-    """A knowledge base learnt from the built-in annotation table (all 26 objects): what
-    :class:`~affordgrasp.pipeline.Pipeline` reasons with when no other is given."""
-    from affordgrasp.knowledge.evidence import observations_from_annotations
-    from affordgrasp.knowledge.schema import default_schema
-
-    schema = default_schema() if schema is None else schema
-    return KnowledgeBase(schema).fit(observations_from_annotations(schema))

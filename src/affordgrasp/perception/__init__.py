@@ -10,8 +10,8 @@ from typing import Any
 
 _EXPORTS = {
     "AttributeHead": "heads", "AttributeModel": "heads", "AttributePerceiver": "perceiver", "Backbone": "backbone",
-    "BackboneOutput": "backbone", "CachedBackbone": "backbone", "EfficientNetLite0": "backbone",
-    "FeatureCache": "backbone",
+    "BackboneOutput": "backbone", "CachedBackbone": "cache", "EfficientNetLite0": "backbone",
+    "FeatureCache": "cache",
 }
 __all__ = sorted(_EXPORTS)
 

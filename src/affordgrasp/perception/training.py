@@ -1,37 +1,57 @@
-"""Training attribute heads on a labelled image set.
+"""Training attribute heads on labelled images.
 
-Features come from the backbone (batched; pass a :class:`~affordgrasp.perception.backbone.CachedBackbone`
+Features come from the backbone (batched; pass a :class:`~affordgrasp.perception.cache.CachedBackbone`
 to reuse them between runs), one :class:`~affordgrasp.perception.heads.AttributeHead` per
-attribute that has labels, folds grouped by object instance.
+attribute that has labels, folds grouped by object instance. An image is anything that meets
+:class:`TrainingImage`: the data-set readers build such records, perception only reads them.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from affordgrasp.datasets.labelled import LabelledImage
 from affordgrasp.errors import DatasetError
+from affordgrasp.progress import Progress
 from affordgrasp.knowledge.schema import Schema
 from affordgrasp.perception.backbone import Backbone
 from affordgrasp.perception.heads import AttributeHead, AttributeModel, HeadOptions
 
-__all__ = ["extract_features", "train_attribute_model"]
+__all__ = ["TrainingImage", "extract_features", "train_attribute_model"]
 
 logger = logging.getLogger(__name__)
 
-#: progress(done, total) after each batch.
-Progress = Callable[[int, int], None]
+class TrainingImage(Protocol):
+    """What training reads of one image: its pixels, its labels and its group.
+
+    Attributes
+    ----------
+    labels : Mapping[str, str]
+        Attribute name -> entity, only for the attributes the image is labelled with.
+    group : str
+        Images of one group (one object instance, one scene) are never split between a head's
+        training and validation folds.
+    """
+
+    @property
+    def labels(self) -> Mapping[str, str]: ...
+
+    @property
+    def group(self) -> str: ...
+
+    def load_rgb(self) -> NDArray[np.uint8]:
+        """(h, w, 3) uint8 RGB."""
+        ...
 
 
-def extract_features(backbone: Backbone, images: Sequence[LabelledImage], *, batch_size: int = 32,
+def extract_features(backbone: Backbone, images: Sequence[TrainingImage], *, batch_size: int = 32,
                      progress: Progress | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32] | None]:
     """(n, d) features and (n, 1000) ImageNet probabilities (None without an ImageNet head),
-    in the order of ``images``."""
+    in the order of ``images``; ``progress("extracting features", done, total)`` after each batch."""
     features, probs = [], []
     for start in range(0, len(images), batch_size):
         batch = [item.load_rgb() for item in images[start:start + batch_size]]
@@ -40,13 +60,13 @@ def extract_features(backbone: Backbone, images: Sequence[LabelledImage], *, bat
         if output.imagenet_probs is not None:
             probs.append(output.imagenet_probs)
         if progress is not None:
-            progress(min(start + batch_size, len(images)), len(images))
+            progress("extracting features", min(start + batch_size, len(images)), len(images))
     if not features:
         return np.zeros((0, backbone.feature_dim), np.float32), None
     return np.vstack(features), (np.vstack(probs) if probs else None)
 
 
-def train_attribute_model(schema: Schema, images: Sequence[LabelledImage], features: NDArray[np.floating],
+def train_attribute_model(schema: Schema, images: Sequence[TrainingImage], features: NDArray[np.floating],
                           *, backbone_name: str, options: HeadOptions = HeadOptions(),
                           training: dict[str, Any] | None = None) -> AttributeModel:
     """One head per schema attribute that at least two classes of ``images`` label.

@@ -3,8 +3,8 @@
 ``fit_cloud``: pre-process one object's cloud and fit its superquadric.
 ``plan_grasps``: then grasp candidates (surface samples + observed points, Delaunay), dense grasp
 regions, and a 6-D hand pose per region, best first (geometry only, thesis chapter 3).
-``constrained_grasps``: regions before and after the affordance constraint (thesis 5.1).
-``Pipeline``: attributes, affordances and affordance-constrained grasps for one observation.
+``Pipeline``: attributes, affordances and affordance-constrained grasps
+(:func:`~affordgrasp.geometry.scoring.constrained_grasps`, thesis 5.1) for one observation.
 
 The cloud's frame is kept throughout: poses come out in it, named by ``frame_id``.
 """
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
@@ -22,24 +22,25 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from affordgrasp.geometry.fitting import FitOptions, SuperquadricFit, fit_superquadric
-from affordgrasp.geometry.hand import GraspPose, HandProfile, PoseOptions, hand_poses, load_hand
+from affordgrasp.geometry.hand import HandProfile, load_hand
+from affordgrasp.geometry.poses import GraspPose, PoseOptions, hand_poses
 from affordgrasp.geometry.regions import GraspRegion, RegionOptions, find_regions
-from affordgrasp.geometry.slabs import SlabOptions, central_slabs, sector_indices, slab_indices, vertical_axis
+from affordgrasp.geometry.scoring import ScoringOptions, constrained_grasps
+from affordgrasp.geometry.slabs import SlabOptions
 from affordgrasp.geometry.triangulation import CandidateOptions, GraspCandidates, grasp_candidates
 from affordgrasp.errors import InputError
 from affordgrasp._checks import check_cloud
 from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.preprocess import Preprocessed, PreprocessOptions, preprocess
-from affordgrasp.knowledge.evidence import Observation
-from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
+from affordgrasp.knowledge.kb import KnowledgeBase
 from affordgrasp.perception.backbone import Backbone
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
+from affordgrasp.pipeline.result import PredictionResult
 
 if TYPE_CHECKING:  # the heads import scikit-learn, which costs a second at start-up
     from affordgrasp.perception.heads import AttributeModel
 
-__all__ = ["ConstrainedGrasps", "FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PredictionResult",
-           "RankedRegion", "ScoringOptions", "constrained_grasps", "fit_cloud", "plan_grasps"]
+__all__ = ["FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "fit_cloud", "plan_grasps"]
 
 logger = logging.getLogger(__name__)
 
@@ -173,9 +174,8 @@ def fit_cloud(
         points_m, viewpoint_m = prepared.points_m, prepared.viewpoint_m
         support_plane = prepared.support_plane
     timings["preprocess"] = time.perf_counter() - start
-    support = None if support_plane is None else (support_plane.normal, support_plane.offset_m)
     used_viewpoint = None if complete else viewpoint_m
-    model = fit_superquadric(points_m, viewpoint_m=used_viewpoint, support_plane=support, options=fit_options, rng=rng)
+    model = fit_superquadric(points_m, viewpoint_m=used_viewpoint, support_plane=support_plane, options=fit_options, rng=rng)
     timings["fit"] = model.time_s
     return FittedCloud(points_m, prepared, model, used_viewpoint, support_plane, MappingProxyType(timings))
 
@@ -210,184 +210,19 @@ def plan_grasps(
     regions = find_regions(candidates, options=region_options)
     timings["regions"] = time.perf_counter() - start
     start = time.perf_counter()
-    plane = fitted.support_plane
     poses = hand_poses(
         np.array([r.anchor_m for r in regions]).reshape(-1, 3),
         fitted.superquadric,
         profile,
         frame_id=frame_id,
-        support_normal=None if plane is None else plane.normal,
+        support_plane=fitted.support_plane,
         options=pose_options,
     )
     timings["poses"] = time.perf_counter() - start
     return GraspPlan(fitted, candidates, regions, poses, profile, MappingProxyType(timings))
 
 
-# -- affordance-constrained grasps (thesis 5.1) ----------------------------------------------------
-@dataclass(frozen=True)
-class ScoringOptions:
-    """How a region's score combines density, affordance, clearance and the hand's opening.
-
-    ``score = density x affordance_fit x clearance x opening``, each factor in [0, 1]:
-
-    * density: the region's geometric score (:mod:`affordgrasp.geometry.regions`);
-    * affordance_fit: the share of the region's candidates in the slabs the affordance allows
-      (all slabs for objects that are not to contain);
-    * clearance: the region centroid's height above the support over ``clearance_m``, at
-      most 1 -- a hand cannot close its fingers under a candle standing on a table (thesis
-      table 5.3); 1 without a support plane;
-    * opening: 1 when the hand's opening fits the object there, ``infeasible_factor`` if not.
-
-    Attributes
-    ----------
-    clearance_m : float
-        Height above the support from which a grasp is unhindered, metres (about two finger
-        widths of the iCub hand, whose fingers are 13 mm across).
-    infeasible_factor : float
-        Score factor of a region whose width the hand cannot span.
-    contain_affordance : str
-        The affordance whose objects are grasped on the central band (thesis: to contain):
-        the band is used when the knowledge base says it holds (``Prediction.holds``).
-    """
-
-    clearance_m: float = 0.025
-    infeasible_factor: float = 0.25
-    contain_affordance: str = "to_contain"
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.clearance_m) and self.clearance_m > 0):
-            raise InputError(f"expected clearance_m as a positive number of metres, got {self.clearance_m!r}")
-        if not 0.0 <= self.infeasible_factor <= 1.0:
-            raise InputError(f"expected infeasible_factor in [0, 1], got {self.infeasible_factor!r}")
-
-
-@dataclass(frozen=True, eq=False)
-class RankedRegion:
-    """A grasp region with its hand pose and the factors of its score."""
-
-    region: GraspRegion
-    pose: GraspPose
-    score: float
-    density: float
-    affordance_fit: float
-    clearance: float
-    opening: float
-    height_m: float | None
-    slabs: tuple[int, ...]
-
-    def to_dict(self, rank: int) -> dict[str, Any]:
-        return {
-            "rank": rank,
-            "score": self.score,
-            "factors": {"density": self.density, "affordance_fit": self.affordance_fit,
-                        "clearance": self.clearance, "opening": self.opening},
-            "centroid_m": self.region.centroid_m.tolist(),
-            "n_points": self.region.n_points,
-            "height_m": self.height_m,
-            "slabs": list(self.slabs),
-            "pose": self.pose.to_dict(),
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class ConstrainedGrasps:
-    """Grasp regions before and after the affordance constraint, each list best first.
-
-    ``before`` are the thesis's dense regions ranked by density alone: their other factors
-    are reported (their ``opening`` is always 1) but do not rank them.
-
-    ``vertical`` is the axis the slabs follow (cloud frame), ``slab_of`` the slab of every
-    candidate, ``band`` the slabs allowed after the constraint (all of them for objects that
-    are not to contain), ``reason`` one line on what was done.
-    """
-
-    before: tuple[RankedRegion, ...]
-    after: tuple[RankedRegion, ...]
-    vertical: NDArray[np.float64]
-    slab_of: NDArray[np.int64]
-    band: tuple[int, ...]
-    contain: bool
-    reason: str
-
-
-def _region_poses(regions: Sequence[GraspRegion], superquadric: SuperquadricFit, hand: HandProfile,
-                  plane: SupportPlane | None, frame_id: str, pose_options: PoseOptions) -> tuple[GraspPose, ...]:
-    if not regions:
-        return ()
-    return tuple(hand_poses(np.array([r.anchor_m for r in regions]), superquadric, hand, frame_id=frame_id,
-                            support_normal=None if plane is None else plane.normal, options=pose_options))
-
-
-def _ranked(regions: Sequence[GraspRegion], poses: Sequence[GraspPose], slab_of: NDArray[np.int64],
-            band: tuple[int, ...], plane: SupportPlane | None, scoring: ScoringOptions) -> tuple[RankedRegion, ...]:
-    if not regions:
-        return ()
-    centroids = np.array([r.centroid_m for r in regions])
-    heights = None if plane is None else plane.signed_distance(centroids)
-    allowed = np.isin(slab_of, band)
-    out = []
-    for k, (region, pose) in enumerate(zip(regions, poses, strict=True)):
-        fit = float(allowed[region.point_indices].mean())
-        clearance = 1.0 if heights is None else float(np.clip(heights[k] / scoring.clearance_m, 0.0, 1.0))
-        opening = 1.0 if pose.feasible else scoring.infeasible_factor
-        out.append(RankedRegion(region, pose, region.score * fit * clearance * opening, region.score, fit, clearance,
-                                opening, None if heights is None else float(heights[k]),
-                                tuple(int(s) for s in np.unique(slab_of[region.point_indices]))))
-    return tuple(sorted(out, key=lambda r: -r.score))
-
-
-def constrained_grasps(candidates: GraspCandidates, superquadric: SuperquadricFit, hand: HandProfile, *,
-                       contain: bool, support_plane: SupportPlane | None = None, up: ArrayLike | None = None,
-                       frame_id: str = "cloud", region_options: RegionOptions = RegionOptions(),
-                       slab_options: SlabOptions = SlabOptions(), pose_options: PoseOptions = PoseOptions(),
-                       scoring: ScoringOptions = ScoringOptions()) -> ConstrainedGrasps:
-    """Regions before the affordance constraint (dense regions, ranked by density) and after it
-    (objects to contain: dense candidates of the central band, split into sectors about the
-    vertical so each is reachable from one side; others: the dense regions; both ranked by the
-    combined score of :class:`ScoringOptions`)."""
-    if support_plane is None and up is None:
-        logger.warning("no support plane and no 'up' direction: the slabs follow the superquadric's z axis")
-    vertical = vertical_axis(superquadric, support_normal=None if support_plane is None else support_plane.normal,
-                             up=up)
-    slab_of = slab_indices(candidates.points_m, vertical, n_slabs=slab_options.n_slabs)
-    sectors = sector_indices(candidates.points_m, superquadric.translation, vertical,
-                             sector_rad=slab_options.sector_rad)
-    relaxed = replace(region_options, min_points=0)
-    every = tuple(range(slab_options.n_slabs))
-    dense = find_regions(candidates, options=region_options)
-    if not dense:  # no dense spot anywhere: every candidate may hold the hand, one side at a time
-        dense = find_regions(candidates, options=relaxed, groups=sectors)
-    band, regions = every, ()
-    reason = "not to contain: dense regions, ranked by the combined score"
-    if contain:
-        band = central_slabs(slab_options)
-        within = np.isin(slab_of, band)
-        regions = find_regions(candidates, options=region_options, within=within, groups=sectors)
-        reason = f"to contain: dense candidates of the central slabs {band[0]}-{band[-1]} of {slab_options.n_slabs}"
-        if not regions:  # no dense spot on the band: every band candidate may hold the hand
-            regions = find_regions(candidates, options=relaxed, within=within, groups=sectors)
-            reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
-                      "so every candidate there was allowed")
-    # One call poses both lists: its cost is mostly per call, not per region.
-    poses = _region_poses(dense + regions, superquadric, hand, support_plane, frame_id, pose_options)
-    dense_poses, poses = poses[: len(dense)], poses[len(dense):]
-    # The thesis's regions: ranked by density alone, the other factors reported but not applied.
-    before = _ranked(dense, dense_poses, slab_of, every, support_plane,
-                     replace(scoring, infeasible_factor=1.0))
-    before = tuple(sorted(before, key=lambda r: -r.density))
-    if not contain:
-        after = _ranked(dense, dense_poses, slab_of, every, support_plane, scoring)
-    else:
-        after = _ranked(regions, poses, slab_of, band, support_plane, scoring)
-    return ConstrainedGrasps(before, after, vertical, slab_of, band, bool(contain), reason)
-
-
 # -- the whole pipeline (thesis figure 5.1) --------------------------------------------------------
-PREDICTION_FORMAT = "affordgrasp-prediction"
-#: Version of the JSON written by :meth:`PredictionResult.to_dict` (``affordgrasp/data/prediction.schema.json``).
-PREDICTION_VERSION = 1
-
-
 def _pipeline_preprocess() -> PreprocessOptions:
     # A few thousand points describe one object for fitting and grasping; more only cost time,
     # so large clouds are thinned before the plane and outlier steps too.
@@ -414,56 +249,6 @@ class PipelineOptions:
     scoring: ScoringOptions = field(default_factory=ScoringOptions)
     perception: PerceptionOptions = field(default_factory=PerceptionOptions)
     reasoner: str = "bayes"
-
-
-@dataclass(frozen=True, eq=False)
-class PredictionResult:
-    """Everything the pipeline found for one observation (see :meth:`to_dict` for the JSON)."""
-
-    name: str
-    frame_id: str
-    fitted: FittedCloud
-    candidates: GraspCandidates
-    observation: Observation
-    prediction: Prediction
-    grasps: ConstrainedGrasps
-    timings_s: Mapping[str, float]
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready result following ``affordgrasp/data/prediction.schema.json``."""
-        fitted = self.fitted.to_dict()
-        explanation = self.prediction.to_dict()["explanation"]
-        return {
-            "format": PREDICTION_FORMAT,
-            "version": PREDICTION_VERSION,
-            "name": self.name,
-            "frame_id": self.frame_id,
-            "points": fitted["points"],
-            "preprocessing": fitted["preprocessing"],
-            "support_plane": fitted["support_plane"],
-            "superquadric": fitted["superquadric"],
-            "fit": fitted["fit"],
-            "attributes": {
-                name: {"best": p.best, "probability": float(p.probabilities.max()), "source": p.source,
-                       "reason": p.reason,
-                       "probabilities": {e: float(v) for e, v in zip(p.entities, p.probabilities)}}
-                for name, p in self.observation.posteriors.items()},
-            "missing_attributes": list(self.prediction.missing),
-            "affordances": [{"name": a, "probability": float(p)} for a, p in self.prediction.affordances],
-            "holds": list(self.prediction.holds),
-            "reasoner": self.prediction.reasoner,
-            "explanation": explanation,
-            "grasps": {
-                "contain": self.grasps.contain,
-                "reason": self.grasps.reason,
-                "vertical": self.grasps.vertical.tolist(),
-                "band": list(self.grasps.band),
-                "candidates": len(self.candidates),
-                "before": [r.to_dict(k) for k, r in enumerate(self.grasps.before, start=1)],
-                "after": [r.to_dict(k) for k, r in enumerate(self.grasps.after, start=1)],
-            },
-            "timings_s": dict(self.timings_s),
-        }
 
 
 class Pipeline:

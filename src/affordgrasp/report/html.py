@@ -33,7 +33,8 @@ import numpy as np
 from PIL import Image
 
 from affordgrasp.errors import InputError
-from affordgrasp.io.files import atomic_write_bytes
+from affordgrasp.io.files import atomic_write_bytes, make_dirs
+from affordgrasp.progress import Progress
 from affordgrasp.report.figures import FigureOptions, object_figure, object_png
 from affordgrasp.report.model import ReportObject, ReportRegion, ReportTable, annotated_value
 
@@ -116,7 +117,7 @@ class ReportOptions:
 
 def write_report(out_dir: Path, objects: Sequence[ReportObject], *, title: str,
                  tables: Sequence[ReportTable] = (), figures: Sequence[tuple[str, Path]] = (),
-                 progress: Callable[[int, int], None] | None = None,
+                 progress: Progress | None = None,
                  options: ReportOptions = ReportOptions()) -> Path:
     """Write the report folder (layout in the module docstring) and return ``out_dir/index.html``.
 
@@ -134,7 +135,7 @@ def write_report(out_dir: Path, objects: Sequence[ReportObject], *, title: str,
         ``(caption, png_path)`` pairs: existing PNG files, copied in and shown below the
         tables.
     progress
-        Called as ``progress(done, total)`` after each object.
+        Called as ``progress("writing the report", done, total)`` after each object.
 
     Raises
     ------
@@ -152,13 +153,13 @@ def write_report(out_dir: Path, objects: Sequence[ReportObject], *, title: str,
             raise InputError(f"expected ReportTable values, got {type(table).__name__}")
     figure_data = [(caption, _png_bytes(Path(path))) for caption, path in figures]
 
-    (out_dir / "objects").mkdir(parents=True, exist_ok=True)
+    make_dirs(out_dir / "objects")
     plotly_js = resources.files("plotly").joinpath(*_PLOTLY_JS).read_bytes()
     atomic_write_bytes(out_dir / "plotly.min.js", plotly_js)
 
     figure_parts = []
     if figure_data:
-        (out_dir / "figures").mkdir(exist_ok=True)
+        make_dirs(out_dir / "figures")
     for stem, (caption, data) in zip(_stems(Path(path).stem for _, path in figures), figure_data, strict=True):
         atomic_write_bytes(out_dir / "figures" / f"{stem}.png", data)
         figure_parts.append(f'<figure><img src="figures/{_e(stem)}.png" alt="{_e(caption)}">'
@@ -169,7 +170,7 @@ def write_report(out_dir: Path, objects: Sequence[ReportObject], *, title: str,
     for index, (obj, stem) in enumerate(zip(objects, stems, strict=True)):
         sections.append(_object_section(obj, stem, index, out_dir, options))
         if progress is not None:
-            progress(index + 1, len(objects))
+            progress("writing the report", index + 1, len(objects))
 
     nav = " ".join(f'<a href="#object-{index}">{_e(obj.name)}</a>' for index, obj in enumerate(objects))
     script = _RENDER_SCRIPT % {"wait_ms": round(options.render_wait_s * 1000),

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from affordgrasp._checks import as_points, as_vector
 from affordgrasp.errors import InputError
 
 __all__ = ["Mesh", "ReportObject", "ReportRegion", "ReportTable", "annotated_value"]
@@ -70,7 +71,7 @@ class ReportRegion:
     width_m
         Object width the fingers span, metres.
     feasible
-        Whether the pose fits the hand (see ``affordgrasp.geometry.hand.GraspPose``).
+        Whether the pose fits the hand (see ``affordgrasp.geometry.poses.GraspPose``).
     hand_mesh
         The hand's surface, already posed in the cloud frame, or None.
     """
@@ -90,9 +91,9 @@ class ReportRegion:
             raise InputError(f"expected ReportRegion.rank as an integer >= 1, got {self.rank!r}")
         _set(self, "rank", int(self.rank))
         _set(self, "points_m", _points(self.points_m, "ReportRegion.points_m", min_rows=1))
-        _set(self, "centroid_m", _vector(self.centroid_m, 3, "ReportRegion.centroid_m"))
-        _set(self, "position_m", _vector(self.position_m, 3, "ReportRegion.position_m"))
-        quaternion = _vector(self.quaternion_xyzw, 4, "ReportRegion.quaternion_xyzw")
+        _set(self, "centroid_m", _frozen(as_vector(self.centroid_m, "ReportRegion.centroid_m")))
+        _set(self, "position_m", _frozen(as_vector(self.position_m, "ReportRegion.position_m")))
+        quaternion = _frozen(as_vector(self.quaternion_xyzw, "ReportRegion.quaternion_xyzw", size=4))
         if not np.any(quaternion):
             raise InputError("expected ReportRegion.quaternion_xyzw as a non-zero quaternion, got all zeros")
         _set(self, "quaternion_xyzw", quaternion)
@@ -273,23 +274,9 @@ def _frozen(array: np.ndarray) -> np.ndarray:
 
 
 def _points(value: Any, what: str, *, min_rows: int) -> NDArray[np.float64]:
-    try:
-        array = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise InputError(f"expected {what} as an (n, 3) float array, got {type(value).__name__}") from error
-    if min_rows == 0 and array.size == 0:
-        array = array.reshape(0, 3)
-    if array.ndim != 2 or array.shape[1] != 3 or len(array) < min_rows:
+    array = as_points(value, min_points=0, name=what, finite=True)
+    if len(array) < min_rows:
         raise InputError(f"expected {what} as an (n, 3) array with n >= {min_rows}, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise InputError(f"expected {what} to be finite, got {np.count_nonzero(~np.isfinite(array))} NaN/inf values")
-    return _frozen(array)
-
-
-def _vector(value: Any, size: int, what: str) -> NDArray[np.float64]:
-    array = np.array(value, dtype=np.float64)
-    if array.shape != (size,) or not np.all(np.isfinite(array)):
-        raise InputError(f"expected {what} as {size} finite numbers, got {array.tolist()}")
     return _frozen(array)
 
 

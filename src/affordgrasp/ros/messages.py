@@ -29,8 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from affordgrasp.errors import InputError
-from affordgrasp.geometry.hand import HandProfile, hand_superquadric, load_hand
-from affordgrasp.pipeline.core import PredictionResult
+from affordgrasp.geometry.hand import HandProfile, load_hand
+from affordgrasp.geometry.poses import hand_superquadric
+from affordgrasp.pipeline.result import PredictionResult
 
 __all__ = ["MARKER_TYPES", "MarkerOptions", "marker_array_dict", "pose_stamped_dicts", "stamp_dict"]
 

@@ -1,0 +1,199 @@
+"""``affordgrasp evaluate``: the thesis's experiments on the knowledge base (4.3) and on grasps (5.4)."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.table import Table
+from rich.text import Text
+
+from affordgrasp.cli._app import app
+from affordgrasp.cli._common import (
+    built_dataset,
+    console,
+    err_console,
+    executor,
+    output_folder,
+    print_json,
+    progress_bar,
+    reported_errors,
+    staged_progress,
+)
+from affordgrasp.cli._options import (
+    CACHE,
+    EXECUTOR,
+    RAY_ADDRESS,
+    WORKERS,
+    ExecutorName,
+    json_option,
+    output_folder_option,
+    seed_option,
+)
+from affordgrasp.datasets.builtin import DEFAULT_DIR
+from affordgrasp.errors import InputError
+from affordgrasp.knowledge.schema import default_schema
+
+evaluate_app = typer.Typer(help="Reproduce the thesis's experiments.", no_args_is_help=True)
+app.add_typer(evaluate_app, name="evaluate")
+
+DEFAULT_GRASPS_OUT = Path("evaluation-results") / "grasps"
+TABLE_NAME = "section_5_4_grasps"
+PER_IMAGE_NAME = "section_5_4_per_image"
+
+
+class EvaluationFormat(str, enum.Enum):
+    builtin = "builtin"
+    washington = "washington"
+
+
+class GraspData(str, enum.Enum):
+    """Data sets with labelled grasps."""
+
+    cornell = "cornell"
+
+
+# -- evaluate kb ----------------------------------------------------------------------------------
+@evaluate_app.command("kb")
+def evaluate_kb_command(
+    data_format: EvaluationFormat = typer.Option(EvaluationFormat.builtin, "--data", help="Layout of the data set."),
+    path: Path = typer.Argument(None, file_okay=False,
+                                help="The data set's folder (default: the built-in one, built when absent)."),
+    cache: Path = CACHE,
+    out: Path = output_folder_option(Path("evaluation-results") / "kb", "--out",
+                                     help="Folder for the tables (Markdown, CSV) and figures (PNG)."),
+    seed: int = seed_option(),
+    executor_name: ExecutorName = EXECUTOR,
+    workers: int | None = WORKERS,
+    ray_address: str | None = RAY_ADDRESS,
+    json_output: bool = json_option(),
+) -> None:
+    """Per-attribute accuracy and affordance top-1/top-3, without and with environment (thesis 4.3).
+
+    Built-in: its annotated test objects are held out.
+    Washington RGB-D Object: instance 1 of every category is held out, without superquadric fits.
+    """
+    from affordgrasp.batch.jobs import BackboneSpec, image_features
+    from affordgrasp.datasets.labelled import labelled_images
+    from affordgrasp.evaluation.knowledge import (
+        THESIS_AFFORDANCE_ACCURACY,
+        THESIS_ATTRIBUTE_ACCURACY,
+        evaluate_kb,
+        items_from_builtin,
+        items_from_washington,
+        superquadric_fits,
+    )
+    from affordgrasp.evaluation.outputs import write_kb_outputs
+
+    with reported_errors(), output_folder(out), output_folder(cache):
+        run_on = executor(executor_name, workers, ray_address)
+        schema = default_schema()
+        if data_format is EvaluationFormat.builtin:
+            data = Path(DEFAULT_DIR) if path is None else path
+            dataset = built_dataset(data, seed)
+            by_path = {i.image_path: i for i in labelled_images("builtin", data).images}
+            images = [by_path[v.rgb_path] for v in dataset.views]
+            items = items_from_builtin(dataset)
+        else:
+            if path is None:
+                raise InputError("expected the Washington RGB-D Object folder after --data washington, got none")
+            found = labelled_images("washington", path)
+            if found.skipped:
+                err_console.print(f"{len(found.skipped)} Washington item(s) skipped (`affordgrasp data inspect` lists them)")
+            images = list(found.images)
+            items = items_from_washington(found)
+        with progress_bar() as progress:
+            update = staged_progress(progress)
+            features, probs = image_features([i.image_path for i in images], BackboneSpec(cache), executor=run_on,
+                                             progress=update)
+            # Washington frames are not fitted: their shape has no superquadric source.
+            fits = (superquadric_fits(dataset, seed=seed, progress=update)
+                    if data_format is EvaluationFormat.builtin else [None] * len(items))
+            result = evaluate_kb(schema, items, images, features, probs, fits, progress=update)
+        written = write_kb_outputs(result, out)
+    if json_output:
+        print_json({**result.to_dict(), "files": {k: str(v) for k, v in written.items()}})
+        return
+    table = Table(title=Text(f"attribute accuracy on {result.n_test_views} views of {result.n_test_objects} "
+                             f"held-out objects ({result.n_train_objects} for training)"))
+    sources = sorted({s for by in result.attribute_accuracy.values() for s in by})
+    for column in ("attribute", *sources, "thesis"):
+        table.add_column(column, justify="left" if column == "attribute" else "right")
+    for attribute, by in result.attribute_accuracy.items():
+        table.add_row(attribute, *(f"{100 * by[s]:.1f} %" if s in by else "-" for s in sources),
+                      f"{100 * THESIS_ATTRIBUTE_ACCURACY[attribute]:.2f} %" if attribute in THESIS_ATTRIBUTE_ACCURACY else "-")
+    console.print(table)
+    table = Table(title="affordance accuracy (knowledge base)")
+    for column in ("environment", "reasoner", "top-1", "top-3", "views", "thesis top-1"):
+        table.add_column(column, justify="left" if column in ("environment", "reasoner") else "right")
+    labels = {"none": "without", "head": "with (image head)", "room": "with (room named)"}
+    for score in result.affordance:
+        thesis = THESIS_AFFORDANCE_ACCURACY["none" if score.condition == "none" else "with"]
+        table.add_row(labels[score.condition], score.reasoner, f"{100 * score.top1:.1f} %", f"{100 * score.top3:.1f} %",
+                      str(score.n), f"{100 * thesis:.2f} %")
+    console.print(table)
+    console.print(f"tables and figures written to {out}", markup=False)
+
+
+# -- evaluate grasps ------------------------------------------------------------------------------
+def _grasp_pipeline() -> Any:
+    """The pipeline with the built-in knowledge base, reading metres (the clouds are read so)."""
+    from affordgrasp.datasets.annotations import builtin_knowledge_base
+    from affordgrasp.pipeline.core import Pipeline, PipelineOptions
+
+    defaults = PipelineOptions()
+    options = dataclasses.replace(defaults, preprocess=dataclasses.replace(defaults.preprocess, units="m"))
+    return Pipeline(builtin_knowledge_base(), options=options)
+
+
+def _write_grasp_tables(evaluation: Any, table: Any, out: Path) -> dict[str, Path]:
+    from affordgrasp.evaluation.grasps import image_table
+    from affordgrasp.evaluation.tables import write_csv, write_table
+
+    return {**write_table(table, out, TABLE_NAME),
+            f"{PER_IMAGE_NAME}.csv": write_csv(image_table(evaluation), out / f"{PER_IMAGE_NAME}.csv")}
+
+
+@evaluate_app.command("grasps")
+def evaluate_grasps_command(
+    data_format: GraspData = typer.Option(..., "--data", help="Layout of the data set with labelled grasps."),
+    path: Path = typer.Argument(..., exists=True, file_okay=False, help="The data set's folder."),
+    out: Path = output_folder_option(DEFAULT_GRASPS_OUT, "--out",
+                                     help="Folder for the table (Markdown, CSV) and the per-image CSV."),
+    limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images (a quick run)."),
+    seed: int = seed_option(),
+    json_output: bool = json_option("Print one JSON object, every image included."),
+) -> None:
+    """Grasp centres within 10 mm of a labelled one (thesis 5.4) and the rectangle metric (IoU, angle)."""
+    from affordgrasp.datasets.cornell import read_cornell
+    from affordgrasp.evaluation.grasps import GraspEvaluationOptions, evaluate_cornell, grasp_table
+
+    with reported_errors(), output_folder(out):
+        dataset = read_cornell(path)
+        pipeline = _grasp_pipeline()
+        with progress_bar() as progress:
+            evaluation = evaluate_cornell(dataset, pipeline, options=GraspEvaluationOptions(seed=seed), limit=limit,
+                                          progress=staged_progress(progress))
+        table = grasp_table(evaluation)
+        written = _write_grasp_tables(evaluation, table, out)
+    if json_output:
+        print_json({"data": data_format.value, **evaluation.to_dict(),
+                    "skipped": [{"path": s.path, "reason": s.reason} for s in dataset.skipped],
+                    "files": {k: str(v) for k, v in written.items()}})
+        return
+    shown = Table(title=Text(table.title))
+    for column in table.columns:
+        shown.add_column(column, justify="left" if column == "metric" else "right")
+    for row in table.rows:
+        shown.add_row(*(Text(cell) for cell in row))
+    console.print(shown)
+    if evaluation.failures:
+        err_console.print("images without a grasp: " + ", ".join(f"{n} at {stage}" for stage, n in
+                                                                  evaluation.failures.items())
+                          + f"; {PER_IMAGE_NAME}.csv says why", markup=False, soft_wrap=True)
+    if dataset.skipped:
+        err_console.print(f"{len(dataset.skipped)} file problem(s) skipped; --json lists them", markup=False)
+    console.print(f"tables written to {out}", markup=False)

@@ -1,0 +1,95 @@
+"""What the pipeline found for one observation, and its published JSON form.
+
+:meth:`PredictionResult.to_dict` follows ``affordgrasp/data/prediction.schema.json``; a change
+to the form of the JSON changes :data:`PREDICTION_VERSION` and the schema together.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from affordgrasp.geometry.scoring import ConstrainedGrasps
+from affordgrasp.geometry.triangulation import GraspCandidates
+from affordgrasp.knowledge.evidence import Observation
+from affordgrasp.knowledge.kb import Prediction
+
+if TYPE_CHECKING:  # core makes the fit and builds this result from it, so it imports this module
+    from affordgrasp.pipeline.core import FittedCloud
+
+__all__ = ["PREDICTION_FORMAT", "PREDICTION_VERSION", "PredictionResult"]
+
+PREDICTION_FORMAT = "affordgrasp-prediction"
+#: Version of the JSON written by :meth:`PredictionResult.to_dict` (``affordgrasp/data/prediction.schema.json``).
+PREDICTION_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class PredictionResult:
+    """Everything the pipeline found for one observation (see :meth:`to_dict` for the JSON).
+
+    Attributes
+    ----------
+    name
+        The object's name, as given to :meth:`~affordgrasp.pipeline.core.Pipeline.predict`.
+    frame_id
+        Name of the cloud frame; the poses are in it.
+    fitted
+        The pre-processed cloud and its superquadric.
+    candidates
+        The grasp candidates on the superquadric.
+    observation
+        The perceived attributes.
+    prediction
+        The knowledge base's affordances and explanation.
+    grasps
+        Grasp regions before and after the affordance constraint.
+    timings_s
+        Wall time per stage, seconds.
+    """
+
+    name: str
+    frame_id: str
+    fitted: FittedCloud
+    candidates: GraspCandidates
+    observation: Observation
+    prediction: Prediction
+    grasps: ConstrainedGrasps
+    timings_s: Mapping[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready result following ``affordgrasp/data/prediction.schema.json``."""
+        fitted = self.fitted.to_dict()
+        explanation = self.prediction.to_dict()["explanation"]
+        return {
+            "format": PREDICTION_FORMAT,
+            "version": PREDICTION_VERSION,
+            "name": self.name,
+            "frame_id": self.frame_id,
+            "points": fitted["points"],
+            "preprocessing": fitted["preprocessing"],
+            "support_plane": fitted["support_plane"],
+            "superquadric": fitted["superquadric"],
+            "fit": fitted["fit"],
+            "attributes": {
+                name: {"best": p.best, "probability": float(p.probabilities.max()), "source": p.source,
+                       "reason": p.reason,
+                       "probabilities": {e: float(v) for e, v in zip(p.entities, p.probabilities)}}
+                for name, p in self.observation.posteriors.items()},
+            "missing_attributes": list(self.prediction.missing),
+            "affordances": [{"name": a, "probability": float(p)} for a, p in self.prediction.affordances],
+            "holds": list(self.prediction.holds),
+            "reasoner": self.prediction.reasoner,
+            "explanation": explanation,
+            "grasps": {
+                "contain": self.grasps.contain,
+                "reason": self.grasps.reason,
+                "vertical": self.grasps.vertical.tolist(),
+                "band": list(self.grasps.band),
+                "candidates": len(self.candidates),
+                "before": [r.to_dict(k) for k, r in enumerate(self.grasps.before, start=1)],
+                "after": [r.to_dict(k) for k, r in enumerate(self.grasps.after, start=1)],
+            },
+            "timings_s": dict(self.timings_s),
+        }

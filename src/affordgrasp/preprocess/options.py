@@ -1,0 +1,209 @@
+"""What stage-1 pre-processing is told and what it gives back.
+
+:class:`PreprocessOptions` holds every threshold and checks itself on construction;
+:class:`Preprocessed` is the cleaned cloud with one :class:`StepReport` per step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from affordgrasp._checks import MAX_EXTENT_M, MIN_THICKNESS_RATIO
+from affordgrasp.errors import InputError
+from affordgrasp.geometry.plane import SupportPlane
+from affordgrasp.io.clouds import UNIT_TO_METRES
+
+__all__ = ["PreprocessOptions", "StepReport", "Preprocessed"]
+
+
+@dataclass(frozen=True)
+class PreprocessOptions:
+    """Every threshold of :func:`~affordgrasp.preprocess.preprocess` and :func:`~affordgrasp._checks.check_cloud`.
+
+    Attributes
+    ----------
+    units
+        Unit of the input coordinates: ``"auto"`` (detect from the extent), ``"m"``, ``"cm"``
+        or ``"mm"``.
+    min_extent_m, max_extent_m
+        Metres: the plausible extent of one object's cloud, used to detect and to check units.
+    extent_quantile
+        Fraction of points trimmed from each end of every axis before measuring the extent.
+    remove_plane
+        Whether to look for and remove a support plane.
+    plane_distance_m
+        Metres: half-width of the band around a plane whose points are its inliers.
+    ransac_iterations
+        Most plane hypotheses (point triplets) drawn.
+    ransac_confidence
+        Hypotheses are scored in batches; the search stops once any plane holding at least the
+        share ``w`` of the points that the best support so far holds would have been drawn
+        (three of its points in one triplet) with this probability, i.e. after
+        ``log(1 - confidence) / log(1 - w^3)`` hypotheses (the standard RANSAC bound, Fischler
+        and Bolles 1981). A table filling half of the cloud needs 52 at 0.999; a cloud without
+        a support plane uses every hypothesis.
+    ransac_score_points
+        At most this many randomly chosen points score the hypotheses; the final inliers are
+        taken from all points.
+    ransac_chunk_elements
+        Hypotheses x points evaluated per block while scoring (bounds memory, about 8 bytes each).
+    min_plane_points
+        A support plane also needs at least this many inliers (the three points that drew a
+        hypothesis always count), so a face of a tiny cloud is not taken for the table.
+    min_plane_fraction
+        Smallest share of the points (0-1] a support plane must hold.
+    min_viewpoint_side_fraction
+        A support plane needs more than this share of its off-plane points on the viewpoint's
+        side. Well above one half, so that a plane cutting through the object (seen obliquely,
+        a slanted band can hold a large share of one face) does not pass.
+    min_view_angle_deg
+        Degrees: a support plane must be seen from the viewpoint at least this steeply (angle
+        between the plane and the line of sight to it); at grazing angles a few millimetres of
+        noise decide which side of the plane the viewpoint is on.
+    remove_outliers
+        Whether to run statistical outlier removal.
+    outlier_neighbours
+        Neighbours whose mean distance is a point's outlier score.
+    outlier_std_ratio
+        Standard deviations above the mean score beyond which a point is an outlier.
+    max_points
+        Point budget for voxel downsampling; None keeps every point.
+    presample_points
+        Clouds larger than this are cut to a random subset of this many points right after
+        the unit step (reported as a ``presample`` step), because plane search and outlier
+        removal cost time in proportion to the points; None (the default) skips it.
+    voxel_size_rtol
+        The voxel-size bisection stops when its bracket is narrower than this relative width.
+    min_points
+        Fewest points allowed after any step.
+    require_volume
+        Whether the result must span a volume (not coincident, collinear or coplanar).
+    min_thickness_ratio
+        A cloud whose second or third principal extent is at most this fraction of its largest
+        is collinear or coplanar.
+    """
+
+    units: str = "auto"
+    min_extent_m: float = 0.01
+    max_extent_m: float = MAX_EXTENT_M
+    extent_quantile: float = 0.01
+    remove_plane: bool = True
+    plane_distance_m: float = 0.005
+    ransac_iterations: int = 1000
+    ransac_confidence: float = 0.999
+    ransac_score_points: int = 10_000
+    ransac_chunk_elements: int = 2**21
+    min_plane_fraction: float = 0.2
+    min_plane_points: int = 30
+    min_viewpoint_side_fraction: float = 0.8
+    min_view_angle_deg: float = 10.0
+    remove_outliers: bool = True
+    outlier_neighbours: int = 10
+    outlier_std_ratio: float = 2.0
+    max_points: int | None = 20_000
+    presample_points: int | None = None
+    voxel_size_rtol: float = 0.01
+    min_points: int = 10
+    require_volume: bool = True
+    min_thickness_ratio: float = MIN_THICKNESS_RATIO
+
+    def __post_init__(self) -> None:
+        if self.units != "auto" and self.units not in UNIT_TO_METRES:
+            choices = ", ".join(map(repr, ["auto", *UNIT_TO_METRES]))
+            raise InputError(f"expected units in [{choices}], got {self.units!r}")
+        _check_range("min_view_angle_deg", self.min_view_angle_deg, 0.0, 90.0, upper_open=True)
+        if not 0 < self.min_extent_m < self.max_extent_m:
+            raise InputError(
+                f"expected 0 < min_extent_m < max_extent_m, got {self.min_extent_m} and {self.max_extent_m}"
+            )
+        _check_range("extent_quantile", self.extent_quantile, 0.0, 0.5, upper_open=True)
+        _check_range("min_plane_fraction", self.min_plane_fraction, 0.0, 1.0, lower_open=True)
+        _check_range("ransac_confidence", self.ransac_confidence, 0.0, 1.0, lower_open=True, upper_open=True)
+        if self.min_plane_points < 3:
+            raise InputError(f"expected min_plane_points >= 3, got {self.min_plane_points}")
+        _check_range(
+            "min_viewpoint_side_fraction", self.min_viewpoint_side_fraction, 0.0, 1.0, upper_open=True
+        )
+        for name in ("plane_distance_m", "outlier_std_ratio", "voxel_size_rtol", "min_thickness_ratio"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"expected {name} > 0, got {getattr(self, name)}")
+        counts = ("ransac_iterations", "ransac_score_points", "ransac_chunk_elements", "outlier_neighbours",
+                  "min_points")
+        for name in counts:
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise InputError(f"expected {name} as an integer >= 1, got {value!r}")
+        for name in ("max_points", "presample_points"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, (int, np.integer)) or value < self.min_points):
+                raise InputError(
+                    f"expected {name} as None or an integer >= min_points ({self.min_points}), got {value!r}"
+                )
+
+
+def _check_range(
+    name: str, value: float, low: float, high: float, *, lower_open: bool = False, upper_open: bool = False
+) -> None:
+    above = value > low if lower_open else value >= low
+    below = value < high if upper_open else value <= high
+    if not (above and below):
+        interval = f"{'(' if lower_open else '['}{low}, {high}{')' if upper_open else ']'}"
+        raise InputError(f"expected {name} in {interval}, got {value}")
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one pre-processing step did.
+
+    Attributes
+    ----------
+    name
+        ``finite``, ``units``, ``support_plane``, ``outliers`` or ``voxel``.
+    points_in, points_out
+        Point counts before and after the step.
+    detail
+        Human-readable summary, e.g. ``"voxel 3.1 mm"``.
+    """
+
+    name: str
+    points_in: int
+    points_out: int
+    detail: str
+
+
+@dataclass(frozen=True, eq=False)
+class Preprocessed:
+    """The cleaned cloud and the record of how it was obtained.
+
+    Attributes
+    ----------
+    points_m
+        (n, 3) float64, metres, the input's frame.
+    colors_rgb
+        (n, 3) uint8 (averaged per voxel), or None if no colors were given.
+    support_plane
+        The plane the object stands on: the one found (and removed), or the caller's (reported
+        even with removal off), or None.
+    units_scale
+        The multiplier applied to the input coordinates to reach metres.
+    viewpoint_m
+        (3,) float64, metres: the camera position, scaled like the points.
+    steps
+        One report per step, in order.
+    """
+
+    points_m: NDArray[np.float64]
+    colors_rgb: NDArray[np.uint8] | None
+    support_plane: SupportPlane | None
+    units_scale: float
+    viewpoint_m: NDArray[np.float64]
+    steps: tuple[StepReport, ...]
+
+    def __post_init__(self) -> None:
+        self.points_m.setflags(write=False)
+        self.viewpoint_m.setflags(write=False)
+        if self.colors_rgb is not None:
+            self.colors_rgb.setflags(write=False)
