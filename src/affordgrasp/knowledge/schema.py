@@ -2,7 +2,10 @@
 
 A schema is data. The default, ``schemas/ardon2018.json`` beside this module, is thesis
 table 4.1 with the thesis's seven affordance groups; ``schemas/extended.json`` is a wider
-vocabulary (materials apart from textures, tool affordances) that loads with the same code.
+vocabulary (materials apart from textures, tool affordances) that loads with the same code;
+``schemas/affordgrasp.json`` adds to the thesis's attributes the cues that carry over to
+objects never seen: an open cavity, proportions and size from the cloud, and the meaning of
+the ImageNet classes seen in the crop.
 A schema file is JSON::
 
     {"format": "affordgrasp-schema", "version": 1, "name": "...", "description": "...",
@@ -36,7 +39,7 @@ __all__ = ["Attribute", "Schema", "default_schema", "builtin_schema", "BUILTIN_S
 FORMAT = "affordgrasp-schema"
 FORMAT_VERSION = 1
 #: Schemas that ship with the package, by name.
-BUILTIN_SCHEMAS = ("ardon2018", "extended")
+BUILTIN_SCHEMAS = ("ardon2018", "extended", "affordgrasp")
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 _PREDICATE_RE = re.compile(r"^has([A-Z][A-Za-z0-9_]*)$")
 
