@@ -1,8 +1,7 @@
 """EfficientNet-Lite0 as an ONNX graph, built from the PyTorch model of ``efficientnet-lite-pytorch``.
 
 ONNX Runtime runs the network's convolutions about a third faster than PyTorch's eager mode on
-one CPU core (21 against 33 ms per 224 px crop, same machine), with the same outputs to float32
-rounding. The graph is written node by node from the loaded model, walking it in the order of its
+one CPU core, with the same outputs to float32 rounding. The graph is written node by node from the loaded model, walking it in the order of its
 ``extract_features`` and ``forward``: stem, mobile inverted bottleneck blocks (with their skip
 connection where a block keeps its stride and width), head, global average pool, classifier.
 Each batch norm is folded into the convolution before it, and each TensorFlow-style 'same'
