@@ -18,11 +18,14 @@ browser:
 		fi; \
 	fi
 
-# robosuite is installed for its object meshes only, without its simulator dependencies.
-$(STAMP): pyproject.toml
+# robosuite, myosuite and metaworld are installed for their object meshes only (see the data extra
+# in pyproject.toml), without their simulator dependencies.
+$(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[data,dev,ray]'
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps 'robosuite==1.5.2'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps 'myosuite==2.12.2'
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps 'metaworld==3.1.1'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -151,3 +151,20 @@ def test_placed_pose_is_the_computed_placement(scene: TabletopScene) -> None:
         scene.remove(placed)
         np.testing.assert_allclose(placed.obj2table, placement_pose(asset).obj2table, atol=1e-9)
         assert len(placed.body_ids) == len(asset.mesh_files)
+
+
+def test_an_stl_mesh_renders_in_its_plain_color(scene: TabletopScene) -> None:
+    # STL carries no materials: the row's rgba colors it (a blue toothbrush lying on the table).
+    asset = next(a for a in catalogue() if a.name == "toothbrush")
+    assert asset.mesh_files[0].endswith(".stl")
+    placed = scene.place(asset)
+    try:
+        cam2table = look_at_cam2table(placed.centre_table, 0.7, math.radians(45), 0.5)
+        image = scene.render(placed, cam2table, KINECT_V1.scaled(0.5))
+    finally:
+        scene.remove(placed)
+    assert image.object_mask.sum() > 50
+    mean = image.rgb[image.object_mask].astype(float).mean(axis=0)
+    assert mean[2] > mean[0] + 40 and mean[2] > mean[1]
+    points = transform_points(cam2table, backproject(image.depth_m, image.object_mask, KINECT_V1.scaled(0.5)))
+    assert points[:, 2].min() > -1e-3 and points[:, 2].max() < placed.height_m + 1e-3

@@ -8,11 +8,13 @@ The table ``affordgrasp/data/builtin_objects.csv`` has one row per object. Its c
     The PyPI distribution that ships the mesh, and the importable name whose folder holds it
     (found with :func:`importlib.util.find_spec`, which does not import the package).
 ``mesh``
-    Path(s) of the OBJ mesh(es) inside that folder; several parts are separated by ``;``.
+    Path(s) of the mesh(es) inside that folder, Wavefront OBJ (``.obj``) or STL (``.stl``, binary
+    or ASCII); several parts, all in one frame, are separated by ``;``.
 ``texture_file``
-    Optional image applied to the parts whose ``.mtl`` names no texture that exists.
+    Optional image applied to the OBJ parts whose ``.mtl`` names no texture that exists.
 ``rgba``
-    Color ``r g b a`` (0-1) of parts that end up with no texture at all.
+    Color ``r g b a`` (0-1) of parts that end up with no texture at all (every STL part: STL
+    carries neither materials nor texture coordinates).
 ``scale``
     Metres per mesh unit, one value or ``sx sy sz``: 0.01 for scans stored in centimetres, 1 for
     meshes in metres, and for meshes with no physical unit the factor that gives the object a
@@ -28,6 +30,10 @@ The table ``affordgrasp/data/builtin_objects.csv`` has one row per object. Its c
     One or more affordance groups, most likely first, separated by ``;``.
 ``split``
     ``train`` or ``test``.
+
+How each label is chosen (affordances, attributes, rooms and split) is written down in
+``affordgrasp/data/LABELLING.md``, beside the table, with the number of objects per affordance
+group (:func:`affordance_counts`).
 
 Placement: each part is scaled, rotated so ``up_axis`` points along +z, and the whole object
 is translated so its bounding box is centred on the z axis with its lowest point on z = 0 (the
@@ -64,10 +70,12 @@ __all__ = [
     "ENVIRONMENTS",
     "AFFORDANCES",
     "SPLITS",
+    "MESH_SUFFIXES",
     "ObjectAnnotation",
     "MeshPart",
     "ObjectAsset",
     "Placement",
+    "affordance_counts",
     "catalogue",
     "load_catalogue",
     "package_dir",
@@ -83,6 +91,7 @@ CATEGORIES = _SCHEMA.attribute("category").entities
 ENVIRONMENTS = _SCHEMA.attribute("environment").entities
 AFFORDANCES = _SCHEMA.affordances
 SPLITS = ("train", "test")
+MESH_SUFFIXES = (".obj", ".stl")
 
 _COLUMNS = ("name", "package", "module", "mesh", "texture_file", "rgba", "scale", "up_axis", "source",
             "licence", "licence_note", "shape", "texture", "category", "environment_1", "environment_2",
@@ -160,7 +169,7 @@ class MeshPart:
     Attributes
     ----------
     mesh_path
-        The OBJ file.
+        The OBJ or STL file.
     texture_path
         Image to apply explicitly, or None (the ``.mtl`` texture, or the plain color, applies).
     color_rgba
@@ -275,7 +284,9 @@ def package_dir(module: str, package: str) -> Path:
 
 def _has_mtl_texture(mesh: Path) -> bool:
     """Whether the OBJ's material library names a texture image that exists (PyBullet then
-    applies it by itself)."""
+    applies it by itself); never for an STL file, which has no materials."""
+    if mesh.suffix.lower() != ".obj":
+        return False
     mtllib = None
     with mesh.open("r", encoding="utf-8", errors="replace") as stream:
         for line in stream:
@@ -316,6 +327,9 @@ def _parse_row(row: Mapping[str, str], where: str) -> ObjectAsset:
     meshes = tuple(m.strip() for m in row["mesh"].split(";") if m.strip())
     if not meshes:
         raise DatasetError(f"{where}: expected at least one mesh path, got {row['mesh']!r}")
+    for mesh in meshes:
+        if Path(mesh).suffix.lower() not in MESH_SUFFIXES:
+            raise DatasetError(f"{where}: expected mesh files ending in {' or '.join(MESH_SUFFIXES)}, got {mesh!r}")
     annotation = ObjectAnnotation(
         shape=row["shape"].strip(), texture=row["texture"].strip(), category=row["category"].strip(),
         environments=(row["environment_1"].strip(), row["environment_2"].strip()),
@@ -374,6 +388,21 @@ def catalogue() -> tuple[ObjectAsset, ...]:
     return load_catalogue()
 
 
+def affordance_counts(assets: tuple[ObjectAsset, ...] | None = None) -> dict[str, tuple[int, int]]:
+    """Objects per affordance group of ``assets`` (default: the shipped table).
+
+    Returns
+    -------
+    dict
+        For every group of :data:`AFFORDANCES`, in that order: ``(primary, any)``, the number
+        of objects whose first affordance is the group, and of those that list it at all.
+    """
+    rows = catalogue() if assets is None else assets
+    return {group: (sum(a.annotation.affordances[0] == group for a in rows),
+                    sum(group in a.annotation.affordances for a in rows))
+            for group in AFFORDANCES}
+
+
 def _scaled_part_meshes(asset: ObjectAsset) -> list[trimesh.Trimesh]:
     """Each part's referenced triangles, scaled to metres and rotated upright (not translated)."""
     import trimesh
@@ -383,7 +412,7 @@ def _scaled_part_meshes(asset: ObjectAsset) -> list[trimesh.Trimesh]:
         try:
             mesh = trimesh.load(part.mesh_path, force="mesh", process=False, skip_materials=True)
         except Exception as exc:  # trimesh raises many types on bad files
-            raise DatasetError(f"{part.mesh_path}: expected a readable OBJ mesh, got {exc}") from None
+            raise DatasetError(f"{part.mesh_path}: expected a readable OBJ or STL mesh, got {exc}") from None
         vertices = np.asarray(mesh.vertices, dtype=np.float64) * np.asarray(asset.scale)
         meshes.append(trimesh.Trimesh(vertices @ asset.up_rotation.T, np.asarray(mesh.faces), process=False))
     return meshes
