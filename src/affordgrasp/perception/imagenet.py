@@ -1,20 +1,24 @@
-"""The 1000 ImageNet-1k classes in the thesis's vocabulary: each class's category and rooms.
+"""The 1000 ImageNet-1k classes in the knowledge base's vocabulary: category, rooms, meaning.
 
 An ImageNet classifier's class probabilities become evidence about two attributes of Ardón
 2018 thesis table 4.1: the *category* of the object in a crop (container, food, personal,
 miscellaneous, utensils) and the *environment* of a scene, from the objects it shows
-(bathroom, bedroom, play-room, closet, kitchen, livingroom, office). The link is the table
-``data/imagenet_classes.csv`` beside this module, one row per class in class-id order::
+(bathroom, bedroom, play-room, closet, kitchen, livingroom, office); and about the *meaning*
+of the built-in schema ``affordgrasp``: what WordNet says the object is for, one entity per
+affordance group (vessel, edible, handheld, cleaner, wearable, brush, squeezable). The link
+is the table ``data/imagenet_classes.csv`` beside this module, one row per class in class-id
+order::
 
-    class_id,wnid,name,category,category_synset,rooms,room_synsets
-    968,n07930864,tea cup,container,cup.n.06,kitchen;livingroom,cup.n.06;cup.n.06
+    class_id,wnid,name,category,category_synset,rooms,room_synsets,meaning,meaning_synset
+    968,n07930864,tea cup,container,cup.n.06,kitchen;livingroom,cup.n.06;cup.n.06,vessel,cup.n.06
 
 ``wnid`` is the class's WordNet 3.0 noun synset (ImageNet class ids are WordNet offsets),
 ``category`` its category or empty, ``category_synset`` the synset whose rule decided it (the
 class's own or one of its hypernyms), ``rooms`` the rooms the object is typical of
-(``;``-joined, possibly none) and ``room_synsets`` the synset that gave each room, so an
-explanation can cite WordNet. Most
-classes (animals, plants, vehicles, buildings, landscapes) have neither a category nor a room.
+(``;``-joined, possibly none), ``room_synsets`` the synset that gave each room, ``meaning``
+its meaning or empty and ``meaning_synset`` the synset whose rule decided it, so an
+explanation can cite WordNet. Most classes (animals, plants, vehicles, buildings, landscapes)
+have no category, no room and no meaning.
 
 The table is built from WordNet 3.0 hypernyms by ``scripts/build_imagenet_table.py``, whose
 ordered rules are the readable statement of the mapping; it is committed so that reading it
@@ -37,15 +41,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from affordgrasp.errors import DatasetError, InputError
-from affordgrasp.knowledge.schema import default_schema
+from affordgrasp.knowledge.schema import builtin_schema, default_schema
 
-__all__ = ["N_CLASSES", "ImageNetTable", "imagenet_table", "category_weights", "room_weights"]
+__all__ = ["N_CLASSES", "MEANING_SCHEMA", "ImageNetTable", "imagenet_table", "category_weights", "room_weights",
+           "meaning_weights"]
 
 N_CLASSES = 1000
 """Number of ImageNet-1k classes, the length of a classifier's probability vector."""
 
 _FILE = "imagenet_classes.csv"
-_COLUMNS = ("class_id", "wnid", "name", "category", "category_synset", "rooms", "room_synsets")
+MEANING_SCHEMA = "affordgrasp"
+"""The built-in schema whose ``meaning`` attribute names the table's meanings."""
+
+_COLUMNS = ("class_id", "wnid", "name", "category", "category_synset", "rooms", "room_synsets", "meaning",
+            "meaning_synset")
 _WNID = re.compile(r"n\d{8}")
 _SYNSET = re.compile(r"[^\s.][^\s]*\.n\.\d{2}")
 
@@ -70,6 +79,10 @@ class ImageNetTable:
         Environment entities the class is typical of, possibly none.
     room_synsets : tuple of tuple of str
         For each room, the WordNet synset that gave it.
+    meanings : tuple of str
+        A ``meaning`` entity of the :data:`MEANING_SCHEMA` schema, or ``""`` for a class without one.
+    meaning_synsets : tuple of str
+        The WordNet synset that decided the meaning, ``""`` when there is none.
     """
 
     class_ids: NDArray[np.int64]
@@ -79,6 +92,8 @@ class ImageNetTable:
     category_synsets: tuple[str, ...]
     rooms: tuple[tuple[str, ...], ...]
     room_synsets: tuple[tuple[str, ...], ...]
+    meanings: tuple[str, ...]
+    meaning_synsets: tuple[str, ...]
 
     def __post_init__(self) -> None:
         self.class_ids.setflags(write=False)
@@ -91,8 +106,9 @@ def imagenet_table() -> ImageNetTable:
     Raises
     ------
     DatasetError
-        If the file does not hold 1000 rows with ids 0..999 in order, or names a category or
-        room outside :func:`~affordgrasp.knowledge.schema.default_schema`.
+        If the file does not hold 1000 rows with ids 0..999 in order, names a category or room
+        outside :func:`~affordgrasp.knowledge.schema.default_schema`, or a meaning outside the
+        :data:`MEANING_SCHEMA` schema.
     """
     return _read_table(resources.files("affordgrasp.perception").joinpath("data", _FILE))
 
@@ -106,6 +122,7 @@ def _read_table(source: Path | Traversable) -> ImageNetTable:
     schema = default_schema()
     categories = schema.attribute("category").entities
     environments = schema.attribute("environment").entities
+    meanings = builtin_schema(MEANING_SCHEMA).attribute("meaning").entities
     lines = list(csv.reader(io.StringIO(text, newline="")))
     if not lines or tuple(lines[0]) != _COLUMNS:
         raise DatasetError(f"{source}: expected header {','.join(_COLUMNS)}, "
@@ -118,7 +135,7 @@ def _read_table(source: Path | Traversable) -> ImageNetTable:
         where = f"{source} line {class_id + 2}"
         if len(fields) != len(_COLUMNS):
             raise DatasetError(f"{where}: expected {len(_COLUMNS)} fields, got {len(fields)}")
-        raw_id, wnid, name, category, category_synset, rooms, room_synsets = fields
+        raw_id, wnid, name, category, category_synset, rooms, room_synsets, meaning, meaning_synset = fields
         if raw_id != str(class_id):
             raise DatasetError(f"{where}: expected class_id {class_id} (ids 0..{N_CLASSES - 1} in order), "
                                f"got {raw_id!r}")
@@ -140,8 +157,13 @@ def _read_table(source: Path | Traversable) -> ImageNetTable:
         if len(synset_tuple) != len(room_tuple) or not all(map(_SYNSET.fullmatch, synset_tuple)):
             raise DatasetError(f"{where}: expected one noun synset per room, got {room_synsets!r} "
                                f"for rooms {rooms!r}")
+        if meaning and meaning not in meanings:
+            raise DatasetError(f"{where}: expected a meaning in {', '.join(meanings)} or none, got {meaning!r}")
+        if bool(meaning) != bool(meaning_synset) or (meaning_synset and not _SYNSET.fullmatch(meaning_synset)):
+            raise DatasetError(f"{where}: expected a noun synset like container.n.01 exactly when there is "
+                               f"a meaning, got meaning {meaning!r} with synset {meaning_synset!r}")
         for column, value in zip(columns, (class_id, wnid, name, category, category_synset,
-                                           room_tuple, synset_tuple), strict=True):
+                                           room_tuple, synset_tuple, meaning, meaning_synset), strict=True):
             column.append(value)
     wnids = tuple(columns[1])
     if len(set(wnids)) != N_CLASSES:
@@ -150,7 +172,8 @@ def _read_table(source: Path | Traversable) -> ImageNetTable:
     return ImageNetTable(class_ids=np.arange(N_CLASSES, dtype=np.int64), wnids=wnids,
                          names=tuple(columns[2]), categories=tuple(columns[3]),
                          category_synsets=tuple(columns[4]), rooms=tuple(columns[5]),
-                         room_synsets=tuple(columns[6]))
+                         room_synsets=tuple(columns[6]), meanings=tuple(columns[7]),
+                         meaning_synsets=tuple(columns[8]))
 
 
 def _entity_array(entities: Sequence[str]) -> NDArray[np.str_]:
@@ -169,8 +192,22 @@ def category_weights(table: ImageNetTable, entities: Sequence[str]) -> NDArray[n
     may name other categories), has a zero row. ``probs @ category_weights(...)`` is the
     probability an ImageNet classifier puts on each category.
     """
+    return _one_hot(table.categories, entities)
+
+
+def meaning_weights(table: ImageNetTable, entities: Sequence[str]) -> NDArray[np.float64]:
+    """(n_classes, len(entities)) float: row i is the one-hot of class i's meaning.
+
+    As :func:`category_weights`: a class without a meaning, or whose meaning is not among
+    ``entities``, has a zero row, and ``probs @ meaning_weights(...)`` is the probability an
+    ImageNet classifier puts on each meaning.
+    """
+    return _one_hot(table.meanings, entities)
+
+
+def _one_hot(values: Sequence[str], entities: Sequence[str]) -> NDArray[np.float64]:
     wanted = _entity_array(entities)
-    return (np.array(table.categories, dtype=str)[:, None] == wanted[None, :]).astype(np.float64)
+    return (np.array(values, dtype=str)[:, None] == wanted[None, :]).astype(np.float64)
 
 
 def room_weights(table: ImageNetTable, entities: Sequence[str]) -> NDArray[np.float64]:
