@@ -16,6 +16,8 @@ __all__ = [
     "DegenerateCloudError",
     "CloudFormatError",
     "DatasetError",
+    "ModelError",
+    "ModelMismatchError",
     "FitError",
     "UnknownLabelError",
     "OutputError",
@@ -44,6 +46,14 @@ class CloudFormatError(AffordGraspError, ValueError):
 
 class DatasetError(AffordGraspError, ValueError):
     """A data set on disk does not follow its published layout."""
+
+
+class ModelError(DatasetError):
+    """A model file (attribute heads, the shipped model's files) is missing, corrupt, or not one."""
+
+
+class ModelMismatchError(ModelError):
+    """A model was made for another backbone or schema than the one it is used with."""
 
 
 class FitError(AffordGraspError, RuntimeError):

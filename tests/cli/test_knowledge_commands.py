@@ -10,6 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from affordgrasp.cli import app
+from affordgrasp.datasets._assets import catalogue
 from tests.datasets.fixtures import write_washington
 
 runner = CliRunner()
@@ -122,7 +123,8 @@ def test_fit_from_builtin_annotations_with_a_schema(tmp_path):
     out = tmp_path / "builtin.ttl"
     result = runner.invoke(app, ["kb", "fit", "--builtin", "--schema", "ardon2018", "--out", str(out), "--json"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.stdout)["observations"] == 18  # the train split
+    train = [asset for asset in catalogue() if asset.annotation.split == "train"]
+    assert len(train) >= 18 and json.loads(result.stdout)["observations"] == len(train)
 
 
 @pytest.mark.parametrize("args, message", [
@@ -156,7 +158,7 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
 
     out = tmp_path / "results"
     result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache", str(cache), "--out", str(out),
-                                 "--json"])
+                                 "--protocol", "split", "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["test_views"] == 4 and report["objects"] == {"train": 3, "test": 2}
@@ -172,8 +174,9 @@ def test_train_attributes_and_evaluate_kb(small_builtin, tmp_path):
     assert "| shape |" in (out / "table_4_2_attributes.md").read_text()
     zero_shot = (out / "table_5_2_zero_shot.md").read_text()
     assert "| lemon |" in zero_shot and "| domino |" in zero_shot and "81.3 %" in zero_shot
+    assert json.loads((out / "evaluation.json").read_text())["protocol"] == "split"
     result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache", str(cache),
-                                 "--out", str(out)])
+                                 "--out", str(out), "--protocol", "split"])
     assert result.exit_code == 0 and "room named" in result.stdout
 
 
@@ -184,7 +187,8 @@ def test_evaluate_kb_on_washington_holds_out_instance_1_of_every_category(tmp_pa
                      frames=3, shape=(24, 24), with_pcd=False)
     out = tmp_path / "results"
     result = runner.invoke(app, ["evaluate", "kb", "--data", "washington", str(tmp_path), "--cache",
-                                 str(tmp_path / "cache"), "--out", str(out), "--executor", "local", "--json"])
+                                 str(tmp_path / "cache"), "--out", str(out), "--executor", "local", "--protocol", "split",
+                                 "--json"])
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["held_out"] == ["apple_1", "cap_1", "marker_1"]
@@ -199,6 +203,55 @@ def test_evaluate_kb_on_washington_holds_out_instance_1_of_every_category(tmp_pa
     assert confusion.sum() == 9 and confusion[report["affordances"].index("to_wear")].sum() == 3
     zero_shot = (out / "table_5_2_zero_shot.md").read_text()
     assert "| cap_1 |" in zero_shot and "| apple_2 |" not in zero_shot
+
+
+def test_evaluate_kb_leaves_every_object_out_by_default(small_builtin, tmp_path):
+    cache, out = tmp_path / "cache", tmp_path / "results"
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache", str(cache),
+                                 "--out", str(out), "--executor", "local", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["protocol"] == "loo" and report["objects"] == 5 and report["views"] == 10
+    assert [f["held_out"] for f in report["folds"]] == ["domino", "jenga_block", "lemon", "mug", "soccer_ball"]
+    assert all(f["train_objects"] == 4 and f["test_views"] == 2 for f in report["folds"])
+    headline = report["headline"]
+    assert (headline["setting"], headline["reasoner"]) == ("head", "bayes")
+    for metric in ("balanced_top1", "top1_primary", "top1", "top3", "mean_ap"):
+        assert headline[metric]["low"] <= headline[metric]["value"] <= headline[metric]["high"]
+    assert {o["object"] for o in report["per_object"]} == {"domino", "jenga_block", "lemon", "mug", "soccer_ball"}
+    assert {"head", "superquadric"} <= set(report["perceived_sources"])
+    ablation = {a["setting"] for a in report["ablation"]}
+    assert {"only:head", "without:head", "only:superquadric", "all+room", "prior"} <= ablation
+    assert np.array(report["confusion"]["counts"]).sum() == 10
+    for name in ("loo_headline", "loo_per_object", "loo_ablation", "loo_confusion", "loo_folds"):
+        assert (out / f"{name}.md").is_file() and (out / f"{name}.csv").is_file()
+    assert "| lemon |" in (out / "loo_per_object.md").read_text()
+    assert json.loads((out / "evaluation.json").read_text())["folds"] == report["folds"]
+    assert (out / "figure_4_8_confusion.png").stat().st_size > 100
+
+    # The schema with cloud cues and meanings: their sources join the ablation under their own names.
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache", str(cache),
+                                 "--out", str(out), "--executor", "local", "--schema", "affordgrasp"])
+    assert result.exit_code == 0, result.output
+    assert "balanced top-1" in result.stdout and "leave-one-object-out over 5 objects" in result.stdout
+    assert "lemon" in result.stdout and "ablation" in result.stdout.lower()
+    assert json.loads((out / "evaluation.json").read_text())["schema"] == "affordgrasp"
+
+
+def test_evaluate_kb_split_with_a_schema_of_unannotated_attributes(small_builtin, tmp_path):
+    result = runner.invoke(app, ["evaluate", "kb", "--data", "builtin", str(small_builtin), "--cache",
+                                 str(tmp_path / "cache"), "--out", str(tmp_path / "results"), "--executor", "local",
+                                 "--protocol", "split", "--schema", "affordgrasp", "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["protocol"] == "split" and report["test_views"] == 4
+    # Accuracy only where the annotation names the attribute.
+    assert set(report["attribute_accuracy"]) <= {"shape", "texture", "category", "environment"}
+
+
+def test_evaluate_kb_rejects_an_unknown_protocol(tmp_path):
+    result = runner.invoke(app, ["evaluate", "kb", "--protocol", "kfold", "--out", str(tmp_path / "results")])
+    assert result.exit_code != 0 and not (tmp_path / "results").exists()
 
 
 def test_evaluate_kb_on_washington_needs_a_folder(tmp_path):

@@ -149,7 +149,7 @@ def test_predict_a_ros1_bag_with_images_writes_a_result_bag(small_builtin, tmp_p
     bag = _write_bag(small_builtin, tmp_path / "objects.bag", 1, None, images=True)
     out = tmp_path / "grasps.bag"
     result = runner.invoke(app, ["predict", "--bag", str(bag), "--cloud-topic", CLOUDS, "--image-topic", IMAGES,
-                                 "--room", "kitchen", "--out-bag", str(out), "--json"])
+                                 "--room", "kitchen", "--out-bag", str(out), "--model", "none", "--json"])
     assert result.exit_code == 0, result.output
     lines = _payloads(result.stdout)
     assert [line["index"] for line in lines] == [0, 1, 2]

@@ -24,12 +24,13 @@ def _view(root, name):
 def test_predict_one_cloud_with_its_crop(small_builtin):
     cloud, crop = _view(small_builtin, "mug")
     result = runner.invoke(app, ["predict", "--cloud", str(cloud), "--image", str(crop), "--room", "kitchen",
-                                 "--frame", "head_camera", "--json"])
+                                 "--frame", "head_camera", "--model", "none", "--json"])
     assert result.exit_code == 0, result.output
     payload = json.loads(result.stdout)
     jsonschema.validate(payload, SCHEMA_JSON)
     assert payload["attributes"]["environment"]["best"] == "kitchen"
-    assert payload["attributes"]["category"]["source"] == "imagenet"  # no heads given: label-free category
+    assert payload["attributes"]["category"]["source"] == "imagenet"  # --model none: label-free category
+    assert "texture" in payload["missing_attributes"]  # only heads speak of texture
     assert all(r["pose"]["frame_id"] == "head_camera" for r in payload["grasps"]["after"])
     result = runner.invoke(app, ["predict", "--cloud", str(cloud), "--reasoner", "tree"])
     assert result.exit_code == 0, result.output
@@ -66,6 +67,113 @@ def test_predict_a_batch_writes_json_lines(small_builtin, tmp_path):
     assert len(lines) == 10 and {line["object"] for line in lines} == {"mug", "soccer_ball", "jenga_block", "lemon", "domino"}
     for line in lines:
         jsonschema.validate({k: v for k, v in line.items() if k not in ("view", "object")}, SCHEMA_JSON)
+
+
+def test_predict_uses_the_shipped_model_by_default(small_builtin):
+    cloud, crop = _view(small_builtin, "mug")
+    result = runner.invoke(app, ["predict", "--cloud", str(cloud), "--image", str(crop), "--json"])
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    jsonschema.validate(payload, SCHEMA_JSON)
+    assert payload["attributes"]["texture"]["source"] == "head"
+    assert payload["attributes"]["category"]["source"] == "fused"  # the head and the ImageNet classes
+    assert set(payload["explanation"]["missing_evidence"]) == set(payload["missing_attributes"])
+    assert isinstance(payload["unsure"], bool) and 0.0 <= payload["margin"] <= 1.0
+    assert 0.0 <= payload["entropy"] <= 1.0
+
+
+def _unsure_kb(path):
+    from affordgrasp.datasets.annotations import builtin_knowledge_base
+    from affordgrasp.knowledge.kb import KnowledgeBase, UncertaintyOptions
+    from affordgrasp.knowledge.store import save_kb
+
+    kb = builtin_knowledge_base()
+    always = KnowledgeBase(kb.schema, uncertainty=UncertaintyOptions(margin=1.0)).fit(kb.training_)
+    return save_kb(always, path)
+
+
+def test_an_unsure_prediction_says_so_in_a_line_and_in_the_json(small_builtin, tmp_path):
+    cloud, _ = _view(small_builtin, "lemon")
+    kb = _unsure_kb(tmp_path / "unsure.ttl")
+    result = runner.invoke(app, ["predict", "--cloud", str(cloud), "--kb", str(kb), "--model", "none"])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.stdout.splitlines() if line.startswith("unsure: ")]
+    assert len(lines) == 1 and "margin" in lines[0] and "missing evidence: texture, category" in lines[0]
+    result = runner.invoke(app, ["predict", "--cloud", str(cloud), "--kb", str(kb), "--model", "none", "--json"])
+    payload = json.loads(result.stdout)
+    jsonschema.validate(payload, SCHEMA_JSON)
+    assert payload["unsure"] is True and payload["explanation"]["summary"] == lines[0]
+    # The line is there exactly when the prediction is unsure.
+    for args in ([], ["--model", "none"]):
+        unsure = json.loads(runner.invoke(app, ["predict", "--cloud", str(cloud), *args, "--json"]).stdout)["unsure"]
+        shown = runner.invoke(app, ["predict", "--cloud", str(cloud), *args]).stdout
+        assert any(line.startswith("unsure: ") for line in shown.splitlines()) == unsure
+
+
+def test_a_knowledge_base_of_another_schema_drops_the_shipped_heads_with_a_warning(small_builtin, tmp_path):
+    from affordgrasp.datasets.annotations import builtin_knowledge_base
+    from affordgrasp.knowledge.store import save_kb
+
+    cloud, crop = _view(small_builtin, "mug")
+    kb = save_kb(builtin_knowledge_base(), tmp_path / "ardon.ttl")
+    result = runner.invoke(app, ["predict", "--cloud", str(cloud), "--image", str(crop), "--kb", str(kb), "--json"])
+    assert result.exit_code == 0, result.output
+    warnings = [w for w in result.stderr.splitlines() if w.startswith("warning: the shipped heads")]
+    assert len(warnings) == 1 and "'affordgrasp'" in warnings[0] and "'ardon2018'" in warnings[0]
+    assert json.loads(result.stdout)["attributes"]["category"]["source"] == "imagenet"
+
+
+@pytest.fixture(scope="module")
+def model_files(tmp_path_factory):
+    """A model for another backbone, one for another schema, and damaged files."""
+    from affordgrasp.datasets.annotations import builtin_knowledge_base
+    from affordgrasp.knowledge.schema import builtin_schema, default_schema
+    from affordgrasp.knowledge.store import save_kb
+    from affordgrasp.perception.backbone import EfficientNetLite0
+    from affordgrasp.perception.heads import AttributeHead, AttributeModel
+
+    folder = tmp_path_factory.mktemp("models")
+    features = np.random.default_rng(0).normal(size=(6, EfficientNetLite0.feature_dim))
+    head = AttributeHead().fit(features, ["box", "round"] * 3)
+    for name, schema, backbone in (("resnet", builtin_schema("affordgrasp"), "resnet50-imagenet-v1"),
+                                   ("ardon", default_schema(), EfficientNetLite0().name)):
+        AttributeModel(schema, backbone, features.shape[1], {"shape": head}, {}).save(folder / f"{name}.npz")
+    (folder / "broken.npz").write_bytes(b"PK\x03\x04 not really a zip")
+    (folder / "not_an_image.png").write_text("a text file, not a picture")
+    (folder / "empty.png").write_bytes(b"")
+    save_kb(builtin_knowledge_base(builtin_schema("affordgrasp")), folder / "affordgrasp.ttl")
+    return folder
+
+
+@pytest.mark.parametrize("model", ["M/ardon.npz", "none"])
+def test_a_batch_takes_a_model_file_or_none(small_builtin, model_files, tmp_path, model):
+    out = tmp_path / "results.jsonl"
+    result = runner.invoke(app, ["predict", "--batch", str(small_builtin), "--out", str(out), "--executor", "local",
+                                 "--model", model.replace("M/", f"{model_files}/"), "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["predicted"] == 10
+    line = json.loads(out.read_text().splitlines()[0])
+    jsonschema.validate({k: v for k, v in line.items() if k not in ("view", "object")}, SCHEMA_JSON)
+    assert line["attributes"]["shape"]["source"] == ("fused" if model != "none" else "superquadric")
+    assert "texture" in line["missing_attributes"]  # neither model has a texture head
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--image", "M/not_an_image.png"], "not_an_image.png: expected"),
+    (["--image", "M/empty.png"], "empty.png: expected"),
+    (["--model", "M/resnet.npz"], "expected heads for backbone efficientnet-lite0"),
+    (["--model", "M/ardon.npz", "--kb", "M/affordgrasp.ttl"], "expected heads for schema 'affordgrasp'"),
+    (["--model", "M/broken.npz"], "broken.npz: expected an attribute model"),
+    (["--model", "M/missing.npz"], "expected --model as 'shipped', 'none' or a model file"),
+])
+def test_bad_models_and_images_fail_in_one_line(small_builtin, model_files, args, message):
+    cloud, _ = _view(small_builtin, "lemon")
+    result = runner.invoke(app, ["predict", "--cloud", str(cloud),
+                                 *(a.replace("M/", f"{model_files}/") for a in args)])
+    assert result.exit_code == 3, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0], lines
+    assert "Traceback" not in result.output
 
 
 @pytest.mark.parametrize("args, message", [

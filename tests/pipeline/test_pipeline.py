@@ -9,16 +9,19 @@ import jsonschema
 import numpy as np
 import pytest
 
-from affordgrasp.datasets.annotations import builtin_knowledge_base
+from affordgrasp.datasets.annotations import builtin_knowledge_base, observations_from_annotations
 from affordgrasp.errors import DegenerateCloudError, InputError, UnknownLabelError
 from affordgrasp.geometry import scoring
 from affordgrasp.geometry.scoring import ScoringOptions
+from affordgrasp.geometry.plane import SupportPlane
+from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
 from affordgrasp.knowledge.kb import KnowledgeBase
-from affordgrasp.knowledge.schema import default_schema
+from affordgrasp.knowledge.schema import builtin_schema, default_schema
 from affordgrasp.perception.perceiver import PerceptionOptions
 from affordgrasp.pipeline.core import Pipeline, PipelineOptions
 from affordgrasp.pipeline.result import PredictionResult
 from tests.geometry.tabletop import camera_view, standing_object
+from tests.geometry.test_cues import camera as camera_at, open_cup, seen_from
 
 SCHEMA_JSON = json.loads(resources.files("affordgrasp").joinpath("data", "prediction.schema.json").read_text())
 
@@ -118,3 +121,79 @@ def test_the_package_exports_the_scoring_names():
 
     for name in scoring.__all__:
         assert getattr(affordgrasp.pipeline, name) is getattr(scoring, name)
+
+
+# -- the cloud's cues -------------------------------------------------------------------------
+TABLE = SupportPlane(normal=np.array([0.0, 0.0, 1.0]), offset_m=0.0)
+
+
+@pytest.fixture(scope="module")
+def open_cup_view():
+    """An open cup on a table (table frame, z up) seen from 45 degrees above: points, camera."""
+    centre = camera_at(45.0)
+    return seen_from(open_cup(), centre), centre
+
+
+@pytest.fixture(scope="module")
+def geometric_kb():
+    """A knowledge base on the affordgrasp schema that has learnt the cavity of the built-in
+    objects: open for those that contain, none for the others (the other cues missing)."""
+    schema = builtin_schema("affordgrasp")
+    cavity = schema.attribute("cavity")
+    labelled = []
+    for item in observations_from_annotations(schema):
+        entity = "open" if item.affordances.get("to_contain", 0.0) > 0.0 else "none"
+        posteriors = {**item.observation.posteriors, "cavity": AttributePosterior.one_hot(cavity, [entity])}
+        labelled.append(LabelledObservation(Observation(posteriors, item.observation.name), item.affordances))
+    return KnowledgeBase(schema).fit(labelled)
+
+
+def _no_cues(monkeypatch):
+    monkeypatch.setattr("affordgrasp.pipeline.core.cloud_cues", lambda *args, **kwargs: None)
+
+
+def _probability(result, affordance):
+    return dict(result.prediction.affordances)[affordance]
+
+
+def test_with_the_affordgrasp_schema_the_pipeline_reports_the_cloud_cues(open_cup_view, geometric_kb, monkeypatch):
+    points, centre = open_cup_view
+    pipeline = Pipeline(geometric_kb)
+    result = pipeline.predict(points, viewpoint=centre, support_plane=TABLE, name="open cup")
+    payload = json.loads(json.dumps(result.to_dict()))
+    jsonschema.validate(payload, SCHEMA_JSON)
+    assert {"cavity", "proportion", "size"} <= set(payload["attributes"])
+    for name, best in (("cavity", "open"), ("proportion", "compact"), ("size", "hand_sized")):
+        attribute = payload["attributes"][name]
+        assert attribute["best"] == best and attribute["source"] == "cloud" and attribute["probability"] <= 0.9
+    cues = payload["cues"]
+    assert cues["cavity"] > 0.08 and cues["height_m"] == pytest.approx(0.09, abs=0.01)
+    assert cues["extent_m"] == pytest.approx(0.09, abs=0.01) and np.allclose(cues["vertical"], [0, 0, 1])
+    assert "cues" in payload["timings_s"]
+    again = pipeline.reconsider(result, room="kitchen")
+    assert again.cues is result.cues and "cavity" in again.observation.posteriors
+    # The knowledge base weighs the cavity: without the cues, containing is less likely.
+    _no_cues(monkeypatch)
+    blind = pipeline.predict(points, viewpoint=centre, support_plane=TABLE, name="open cup")
+    assert blind.to_dict()["cues"] is None and "cavity" in blind.prediction.missing
+    assert _probability(result, "to_contain") > _probability(blind, "to_contain")
+
+
+def test_a_closed_cup_has_no_open_cavity(cup, geometric_kb):
+    points, plane = cup
+    result = Pipeline(geometric_kb).predict(points, viewpoint=np.zeros(3), support_plane=plane)
+    assert result.observation.posteriors["cavity"].best == "none"
+    assert result.cues.cavity < 0.02
+
+
+def test_with_the_thesis_schema_the_cues_change_nothing_but_their_report(cup, monkeypatch):
+    points, plane = cup
+    pipeline = Pipeline(builtin_knowledge_base())
+    assert pipeline.kb.schema.name == "ardon2018"
+    with_cues = pipeline.predict(points, viewpoint=np.zeros(3), support_plane=plane, room="kitchen").to_dict()
+    _no_cues(monkeypatch)
+    without = pipeline.predict(points, viewpoint=np.zeros(3), support_plane=plane, room="kitchen").to_dict()
+    assert with_cues["cues"] is not None and without["cues"] is None
+    for key in ("points", "superquadric", "attributes", "missing_attributes", "affordances", "holds", "explanation",
+                "grasps"):
+        assert with_cues[key] == without[key], key

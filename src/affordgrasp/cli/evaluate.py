@@ -21,6 +21,7 @@ from affordgrasp.cli._common import (
     print_json,
     progress_bar,
     reported_errors,
+    schema,
     staged_progress,
 )
 from affordgrasp.cli._options import (
@@ -31,11 +32,11 @@ from affordgrasp.cli._options import (
     ExecutorName,
     json_option,
     output_folder_option,
+    schema_option,
     seed_option,
 )
 from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import InputError
-from affordgrasp.knowledge.schema import default_schema
 
 evaluate_app = typer.Typer(help="Reproduce the thesis's experiments.", no_args_is_help=True)
 app.add_typer(evaluate_app, name="evaluate")
@@ -57,66 +58,26 @@ class GraspData(str, enum.Enum):
 
 
 # -- evaluate kb ----------------------------------------------------------------------------------
-@evaluate_app.command("kb")
-def evaluate_kb_command(
-    data_format: EvaluationFormat = typer.Option(EvaluationFormat.builtin, "--data", help="Layout of the data set."),
-    path: Path = typer.Argument(None, file_okay=False,
-                                help="The data set's folder (default: the built-in one, built when absent)."),
-    cache: Path = CACHE,
-    out: Path = output_folder_option(Path("evaluation-results") / "kb", "--out",
-                                     help="Folder for the tables (Markdown, CSV) and figures (PNG)."),
-    seed: int = seed_option(),
-    executor_name: ExecutorName = EXECUTOR,
-    workers: int | None = WORKERS,
-    ray_address: str | None = RAY_ADDRESS,
-    json_output: bool = json_option(),
-) -> None:
-    """Per-attribute accuracy and affordance top-1/top-3, without and with environment (thesis 4.3).
+class KBProtocol(str, enum.Enum):
+    """How objects are held out."""
 
-    Built-in: its annotated test objects are held out.
-    Washington RGB-D Object: instance 1 of every category is held out, without superquadric fits.
-    """
-    from affordgrasp.batch.jobs import BackboneSpec, image_features
-    from affordgrasp.datasets.labelled import labelled_images
-    from affordgrasp.evaluation.knowledge import (
-        THESIS_AFFORDANCE_ACCURACY,
-        THESIS_ATTRIBUTE_ACCURACY,
-        evaluate_kb,
-        items_from_builtin,
-        items_from_washington,
-        superquadric_fits,
-    )
-    from affordgrasp.evaluation.outputs import write_kb_outputs
+    loo = "loo"
+    split = "split"
 
-    with reported_errors(), output_folder(out), output_folder(cache):
-        run_on = executor(executor_name, workers, ray_address)
-        schema = default_schema()
-        if data_format is EvaluationFormat.builtin:
-            data = Path(DEFAULT_DIR) if path is None else path
-            dataset = built_dataset(data, seed)
-            by_path = {i.image_path: i for i in labelled_images("builtin", data).images}
-            images = [by_path[v.rgb_path] for v in dataset.views]
-            items = items_from_builtin(dataset)
-        else:
-            if path is None:
-                raise InputError("expected the Washington RGB-D Object folder after --data washington, got none")
-            found = labelled_images("washington", path)
-            if found.skipped:
-                err_console.print(f"{len(found.skipped)} Washington item(s) skipped (`affordgrasp data inspect` lists them)")
-            images = list(found.images)
-            items = items_from_washington(found)
-        with progress_bar() as progress:
-            update = staged_progress(progress)
-            features, probs = image_features([i.image_path for i in images], BackboneSpec(cache), executor=run_on,
-                                             progress=update)
-            # Washington frames are not fitted: their shape has no superquadric source.
-            fits = (superquadric_fits(dataset, seed=seed, progress=update)
-                    if data_format is EvaluationFormat.builtin else [None] * len(items))
-            result = evaluate_kb(schema, items, images, features, probs, fits, progress=update)
-        written = write_kb_outputs(result, out)
-    if json_output:
-        print_json({**result.to_dict(), "files": {k: str(v) for k, v in written.items()}})
-        return
+
+def _show(table: Any) -> None:
+    """A :class:`~affordgrasp.evaluation.tables.Table` on the console (first column left-aligned)."""
+    shown = Table(title=Text(table.title))
+    for k, column in enumerate(table.columns):
+        shown.add_column(column, justify="left" if k == 0 else "right")
+    for row in table.rows:
+        shown.add_row(*(Text(cell) for cell in row))
+    console.print(shown)
+
+
+def _print_split(result: Any) -> None:
+    from affordgrasp.evaluation.knowledge import THESIS_AFFORDANCE_ACCURACY, THESIS_ATTRIBUTE_ACCURACY
+
     table = Table(title=Text(f"attribute accuracy on {result.n_test_views} views of {result.n_test_objects} "
                              f"held-out objects ({result.n_train_objects} for training)"))
     sources = sorted({s for by in result.attribute_accuracy.values() for s in by})
@@ -135,6 +96,119 @@ def evaluate_kb_command(
         table.add_row(labels[score.condition], score.reasoner, f"{100 * score.top1:.1f} %", f"{100 * score.top3:.1f} %",
                       str(score.n), f"{100 * thesis:.2f} %")
     console.print(table)
+
+
+def _print_loo(result: Any) -> None:
+    from affordgrasp.evaluation.loo_tables import (
+        ablation_table,
+        format_interval,
+        headline_table,
+        per_object_table,
+    )
+
+    scores = result.scores()
+    setting, reasoner = result.headline
+    console.print(Text(f"leave-one-object-out over {result.n_objects} objects ({result.n_views} views): heads, "
+                       f"tuned settings and knowledge base learnt without the held-out object"))
+    console.print(Text(f"headline ({result.setting(setting).label}, {reasoner}): balanced top-1 "
+                       f"{format_interval(scores.balanced_top1)}, top-3 {format_interval(scores.top3)} "
+                       f"(95 % bootstrap intervals over objects; a constant answer scores "
+                       f"{100 / len(scores.classes):.1f} % balanced)", style="bold"))
+    for table in (headline_table(result), per_object_table(result), ablation_table(result)):
+        _show(table)
+    chosen: dict[tuple[float, float], int] = {}
+    for fold in result.folds:
+        key = (fold.tuning.chosen.label_free_weight, fold.tuning.chosen.irregular_residual)
+        chosen[key] = chosen.get(key, 0) + 1
+    console.print(Text("tuned per fold (label-free weight, irregular residual: folds): " + "; ".join(
+        f"{w:g}, {r:g}: {n}" for (w, r), n in sorted(chosen.items(), key=lambda kv: -kv[1]))))
+    timing = result.timing
+    console.print(Text(f"time: {timing.head_fits} head models {timing.heads_s:.1f} s, {result.n_objects} folds "
+                       f"{timing.folds_wall_s:.1f} s ({timing.folds_s / max(result.n_objects, 1):.2f} s of work per "
+                       f"fold), total {timing.total_s:.1f} s"))
+
+
+@evaluate_app.command("kb")
+def evaluate_kb_command(
+    data_format: EvaluationFormat = typer.Option(EvaluationFormat.builtin, "--data", help="Layout of the data set."),
+    path: Path = typer.Argument(None, file_okay=False,
+                                help="The data set's folder (default: the built-in one, built when absent)."),
+    protocol: KBProtocol = typer.Option(
+        KBProtocol.loo, "--protocol",
+        help="loo: leave each annotated object out in turn (heads, tuned perception settings and knowledge base "
+             "learnt without it); split: the data set's train/test split (Washington: instance 1 held out)."),
+    schema_name: str = schema_option(),
+    cache: Path = CACHE,
+    out: Path = output_folder_option(Path("evaluation-results") / "kb", "--out",
+                                     help="Folder for the tables (Markdown, CSV), figures (PNG) and the JSON."),
+    seed: int = seed_option("Seed of the superquadric fits and of the bootstrap."),
+    executor_name: ExecutorName = EXECUTOR,
+    workers: int | None = WORKERS,
+    ray_address: str | None = RAY_ADDRESS,
+    json_output: bool = json_option(),
+) -> None:
+    """Affordance accuracy on objects never seen in training, per attribute source and per evidence source.
+
+    Default: leave-one-object-out over every annotated object, balanced top-1, top-3 and mAP with
+    bootstrap intervals over objects, per object, and a source ablation. --protocol split: thesis
+    4.3 on the data set's split (built-in: its test objects; Washington RGB-D Object: instance 1
+    of every category, without superquadric fits).
+    """
+    from affordgrasp.batch.jobs import BackboneSpec, image_features
+    from affordgrasp.datasets.labelled import labelled_images
+    from affordgrasp.evaluation.knowledge import (
+        evaluate_kb,
+        items_from_builtin,
+        items_from_washington,
+        superquadric_fits,
+    )
+    from affordgrasp.evaluation.metrics import AffordanceScorer
+    from affordgrasp.evaluation.outputs import JSON_NAME, write_json, write_kb_outputs, write_loo_outputs
+    from affordgrasp.evaluation.protocol import LeaveOneObjectOut
+
+    with reported_errors(), output_folder(out), output_folder(cache):
+        run_on = executor(executor_name, workers, ray_address)
+        chosen_schema = schema(schema_name)
+        if data_format is EvaluationFormat.builtin:
+            data = Path(DEFAULT_DIR) if path is None else path
+            dataset = built_dataset(data, seed)
+            by_path = {i.image_path: i for i in labelled_images("builtin", data).images}
+            images = [by_path[v.rgb_path] for v in dataset.views]
+            items = items_from_builtin(dataset)
+        else:
+            if path is None:
+                raise InputError("expected the Washington RGB-D Object folder after --data washington, got none")
+            found = labelled_images("washington", path)
+            if found.skipped:
+                err_console.print(f"{len(found.skipped)} Washington item(s) skipped (`affordgrasp data inspect` lists them)")
+            images = list(found.images)
+            items = items_from_washington(found)
+        with progress_bar() as progress:
+            update = staged_progress(progress)
+            features, probs = image_features([i.image_path for i in images], BackboneSpec(cache), executor=run_on,
+                                             progress=update)
+            # Washington frames are not fitted: their shape has no superquadric source, and no cloud cues.
+            fitted = (superquadric_fits(dataset, seed=seed, progress=update, with_cues=True)
+                      if data_format is EvaluationFormat.builtin else [(None, None)] * len(items))
+            fits, cues = [f for f, _ in fitted], [c for _, c in fitted]
+            if protocol is KBProtocol.loo:
+                result = LeaveOneObjectOut(chosen_schema, scorer=AffordanceScorer(seed=seed)).evaluate(
+                    items, images, features, probs, fits, cues=cues, executor=run_on, progress=update)
+            else:
+                result = evaluate_kb(chosen_schema, items, images, features, probs, fits, cues=cues, progress=update)
+        if protocol is KBProtocol.loo:
+            written = write_loo_outputs(result, out)
+        else:
+            written = write_kb_outputs(result, out)
+            written[JSON_NAME] = write_json({"protocol": "split", **result.to_dict()}, out / JSON_NAME)
+    if json_output:
+        summary = result.to_dict() if protocol is KBProtocol.loo else {"protocol": "split", **result.to_dict()}
+        print_json({**summary, "files": {k: str(v) for k, v in written.items()}})
+        return
+    if protocol is KBProtocol.loo:
+        _print_loo(result)
+    else:
+        _print_split(result)
     console.print(f"tables and figures written to {out}", markup=False)
 
 

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import json
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -96,20 +99,88 @@ def _mode(ctx: typer.Context) -> str:
     return mode
 
 
-def _pipeline(kb_path: Path | None, model_path: Path | None, reasoner: ReasonerName, hand: str, units: Units,
+# --model's two names; anything else is a model file.
+SHIPPED, NO_MODEL = "shipped", "none"
+
+
+def _model_file(model: str) -> Path | None:
+    """--model as a file (None for ``shipped`` and ``none``); a missing file is an input error."""
+    if model in (SHIPPED, NO_MODEL):
+        return None
+    path = Path(model)
+    if not path.is_file():
+        raise InputError(f"expected --model as '{SHIPPED}', '{NO_MODEL}' or a model file, got {model!r} "
+                         f"({'a folder' if path.is_dir() else 'no such file'})")
+    return path
+
+
+def _shipped_heads_for(kb_schema: Any) -> Any:
+    """The shipped heads if they are in the knowledge base's schema (else None, with a warning)."""
+    from affordgrasp.perception.heads import load_shipped_model
+
+    heads = load_shipped_model()
+    if heads.schema != kb_schema:
+        warn(f"the shipped heads are for schema {heads.schema.name!r}, the knowledge base (--kb) is for "
+             f"{kb_schema.name!r}: no heads (give --model FILE for heads of that schema)")
+        return None
+    return heads
+
+
+def _pipeline(kb_path: Path | None, model: str, reasoner: ReasonerName, hand: str, units: Units,
               find_plane: bool) -> Any:
+    """The pipeline of --kb and --model: by default the shipped heads and knowledge base; with
+    ``--model none`` the label-free sources alone and the knowledge base learnt from the built-in
+    annotations; with a model file, its heads and the annotations' knowledge base in its schema."""
     from affordgrasp.datasets.annotations import builtin_knowledge_base
-    from affordgrasp.knowledge.store import load_kb
-    from affordgrasp.perception.heads import AttributeModel
+    from affordgrasp.knowledge.store import load_kb, load_shipped_kb
+    from affordgrasp.perception.heads import AttributeModel, load_shipped_model
     from affordgrasp.pipeline.core import Pipeline, PipelineOptions
 
-    kb = builtin_knowledge_base() if kb_path is None else load_kb(kb_path)
-    model = None if model_path is None else AttributeModel.load(model_path)
+    path = _model_file(model)
+    if path is not None:
+        heads = AttributeModel.load(path)
+        kb = builtin_knowledge_base(heads.schema) if kb_path is None else load_kb(kb_path)
+    elif model == NO_MODEL:
+        heads, kb = None, builtin_knowledge_base() if kb_path is None else load_kb(kb_path)
+    elif kb_path is None:
+        heads, kb = load_shipped_model(), load_shipped_kb()
+    else:
+        kb = load_kb(kb_path)
+        heads = _shipped_heads_for(kb.schema)
     defaults = PipelineOptions()
     options = dataclasses.replace(defaults, reasoner=reasoner.value,
                                   preprocess=dataclasses.replace(defaults.preprocess, units=units.value,
                                                                  remove_plane=find_plane))
-    return Pipeline(kb, model=model, hand=hand, options=options)
+    return Pipeline(kb, model=heads, hand=hand, options=options)
+
+
+@contextlib.contextmanager
+def _batch_spec(kb_path: Path | None, model: str, reasoner: ReasonerName, hand: str) -> Iterator[Any]:
+    """The workers' pipeline spec for --kb and --model, as :func:`_pipeline` builds it (the
+    shipped files as paths while the batch runs)."""
+    from importlib import resources
+
+    from affordgrasp.batch.jobs import PipelineSpec
+    from affordgrasp.knowledge.store import load_schema
+    from affordgrasp.perception.heads import load_shipped_model, shipped_file
+
+    path = _model_file(model)
+    with contextlib.ExitStack() as stack:
+        if path is not None and kb_path is None:  # the annotations' knowledge base in the model's schema
+            from affordgrasp.datasets.annotations import builtin_knowledge_base
+            from affordgrasp.knowledge.store import save_kb
+            from affordgrasp.perception.heads import AttributeModel
+
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+            kb_path = save_kb(builtin_knowledge_base(AttributeModel.load(path).schema), folder / "kb.ttl")
+        if model == SHIPPED:
+            if kb_path is None:
+                kb_path = stack.enter_context(resources.as_file(shipped_file("kb")))
+                path = stack.enter_context(resources.as_file(shipped_file("model")))
+            elif _shipped_heads_for(load_schema(kb_path)) is not None:
+                path = stack.enter_context(resources.as_file(shipped_file("model")))
+            load_shipped_model()  # a damaged shipped model fails here, once, not in every worker
+        yield PipelineSpec(kb_path=kb_path, model_path=path, reasoner=reasoner.value, hand=hand)
 
 
 def _image(path: Path | None) -> np.ndarray | None:
@@ -141,8 +212,12 @@ def predict_command(
                               help="The support plane n . p + d = 0 (metres, n towards the object), when known."),
     no_plane: bool = typer.Option(False, "--no-plane", help="The cloud holds no support surface: do not look for one."),
     up: str = typer.Option(None, "--up", metavar="X,Y,Z", help="Which way is up in the cloud's frame, when no plane is known."),
-    kb_path: Path = input_file_option(None, "--kb", help="Knowledge base (default: learnt from the built-in annotations)."),
-    model_path: Path = input_file_option(None, "--model", help="Attribute heads (from train attributes)."),
+    kb_path: Path = input_file_option(None, "--kb",
+                                      help="Knowledge base (default: the shipped one; with --model none or a model "
+                                           "file, learnt from the built-in annotations)."),
+    model: str = typer.Option(SHIPPED, "--model", metavar="shipped|none|FILE",
+                              help="Attribute heads: 'shipped' (in the package), 'none' (the label-free sources "
+                                   "alone) or a model file (from train attributes)."),
     reasoner: ReasonerName = REASONER,
     hand: str = HAND,
     units: Units = UNITS,
@@ -159,13 +234,12 @@ def predict_command(
     with reported_errors():
         mode = _mode(ctx)
         if mode == "--batch":
-            from affordgrasp.batch.jobs import PipelineSpec
-
-            spec = PipelineSpec(kb_path=kb_path, model_path=model_path, reasoner=reasoner.value, hand=hand)
-            _batch(spec, executor(executor_name, workers, ray_address), batch, out, room, seed, json_output)
+            with _batch_spec(kb_path, model, reasoner, hand) as spec:
+                _batch(spec, executor(executor_name, workers, ray_address), batch, out, room, seed, json_output)
             return
         ros_version = None if out_bag is None else _out_bag_version(out_bag, ros, storage)
-        pipeline = _pipeline(kb_path, model_path, reasoner, hand, units, find_plane=not no_plane)
+        crop, scene_image = _image(image), _image(scene)  # a bad image fails before the models load
+        pipeline = _pipeline(kb_path, model, reasoner, hand, units, find_plane=not no_plane)
         up_m = None if up is None else parse_point(up, option="--up")
         if mode == "--bag":
             _bag(pipeline, bag, cloud_topic=cloud_topic, image_topic=image_topic, out_bag=out_bag,
@@ -174,7 +248,7 @@ def predict_command(
                  up=up_m, seed=seed, json_output=json_output)
             return
         data, camera, _ = load_cloud(cloud, units, viewpoint, raw=False)
-        result = pipeline.predict(data.points_m, colors_rgb=data.colors_rgb, image=_image(image), scene=_image(scene),
+        result = pipeline.predict(data.points_m, colors_rgb=data.colors_rgb, image=crop, scene=scene_image,
                                   room=room, viewpoint=camera, support_plane=_plane(plane), up=up_m, frame_id=frame,
                                   name=cloud.stem, rng=np.random.default_rng(seed))
     payload = result.to_dict()
@@ -210,6 +284,8 @@ def _print(payload: dict[str, Any]) -> None:
     explanation = payload["explanation"]
     ranked = ", ".join(f"{a['name']} {a['probability']:.2f}" for a in payload["affordances"][:3])
     console.print(Text(f"affordances: {ranked} (decided by {explanation['decided_by'] or '-'})"))
+    if payload.get("unsure"):
+        console.print(explanation["summary"], markup=False, soft_wrap=True)
     grasps = payload["grasps"]
     table = Table(title=Text(f"grasp regions after the affordance constraint ({grasps['reason']})"))
     for column in ("rank", "score", "slabs", "position m", "quaternion x y z w", "width mm", "feasible"):
@@ -325,4 +401,5 @@ def _bag_line(observation: Any, result: Any, json_output: bool) -> None:
     best = result.prediction.affordances[0] if result.prediction.affordances else ("-", float("nan"))
     where = (" ".join(f"{v:.4f}" for v in after[0].pose.position_m) + " m") if after else "-"
     console.print(f"message {observation.index} (stamp {observation.stamp_ns} ns, frame {observation.frame_id}): "
-                  f"{best[0]} {best[1]:.2f}, grasps {len(after)}, best at {where}", markup=False, soft_wrap=True)
+                  f"{best[0]} {best[1]:.2f}{' (unsure)' if result.prediction.unsure else ''}, grasps {len(after)}, "
+                  f"best at {where}", markup=False, soft_wrap=True)

@@ -1,8 +1,11 @@
-"""``affordgrasp train``: attribute heads on frozen backbone features."""
+"""``affordgrasp train``: attribute heads on frozen backbone features, and the model shipped in the package."""
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import tempfile
+import time
 from pathlib import Path
 
 import typer
@@ -11,6 +14,8 @@ from rich.text import Text
 
 from affordgrasp.cli._app import app
 from affordgrasp.cli._common import (
+    EXIT_FAILED,
+    built_dataset,
     console,
     err_console,
     executor,
@@ -30,11 +35,15 @@ from affordgrasp.cli._options import (
     ExecutorName,
     json_option,
     output_file_option,
+    output_folder_option,
     schema_option,
+    seed_option,
 )
+from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import DatasetError
 
-train_app = typer.Typer(help="Train attribute heads.", no_args_is_help=True)
+train_app = typer.Typer(help="Train attribute heads, or regenerate the model shipped in the package.",
+                        no_args_is_help=True)
 app.add_typer(train_app, name="train")
 
 
@@ -93,3 +102,61 @@ def train_attributes(
     console.print(table)
     if found.skipped:
         err_console.print(f"{len(found.skipped)} item(s) skipped; --json lists them")
+
+
+def _package_model_dir() -> Path:
+    """``affordgrasp/data/model`` of the imported package: the source tree's with the editable
+    install of a clone (``make``'s ``.venv``)."""
+    import affordgrasp
+
+    return Path(affordgrasp.__file__).parent / "data" / "model"
+
+
+@train_app.command("shipped")
+def train_shipped(
+    data: Path = typer.Option(Path(DEFAULT_DIR), "--data", file_okay=False,
+                              help="Built-in data set folder (built first when absent)."),
+    out: Path = output_folder_option(None, "--out",
+                                     help="Folder to write into (default: the package's affordgrasp/data/model)."),
+    cache: Path = CACHE,
+    seed: int = seed_option("Seed of the data set's build (when absent), the fits and the knowledge base's tree."),
+    folds: int = typer.Option(3, "--folds", min=2, help="Object groups for the knowledge base's out-of-fold posteriors."),
+    check: bool = typer.Option(False, "--check",
+                               help="Regenerate into a temporary folder and compare with --out byte for byte "
+                                    "(exit 4 if they differ); --out is left as it is."),
+    executor_name: ExecutorName = EXECUTOR,
+    workers: int | None = WORKERS,
+    ray_address: str | None = RAY_ADDRESS,
+    json_output: bool = json_option(),
+) -> None:
+    """Regenerate the shipped model: heads on every annotated object of the built-in data set, the
+    knowledge base from their out-of-fold posteriors, and a manifest. Deterministic: the same data,
+    packages and seed give byte-identical files."""
+    from affordgrasp.evaluation.shipped import ShippedOptions, build_shipped, differing_files
+
+    target = _package_model_dir() if out is None else out
+    start = time.perf_counter()
+    with reported_errors(), output_folder(cache):
+        options = ShippedOptions(folds=folds, seed=seed)
+        run_on = executor(executor_name, workers, ray_address)
+        dataset = built_dataset(data, seed)
+        with contextlib.ExitStack() as stack:
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory())) if check else \
+                stack.enter_context(output_folder(target))
+            with progress_bar() as progress:
+                paths = build_shipped(dataset, folder, cache_dir=cache, options=options, executor=run_on,
+                                      progress=staged_progress(progress))
+            differ = differing_files(folder, target) if check else []
+            sizes = {kind: path.stat().st_size for kind, path in paths.items()}
+    summary = {"out": str(target), "checked": check, "identical": not differ if check else None, "differ": differ,
+               "files": {paths[k].name: sizes[k] for k in paths}, "seconds": round(time.perf_counter() - start, 1)}
+    if json_output:
+        print_json(summary)
+    else:
+        files = ", ".join(f"{name} {size / 1024:.0f} KiB" for name, size in summary["files"].items())
+        verb = "regenerated and compared with" if check else "wrote"
+        console.print(f"{verb} {target}: {files} ({summary['seconds']:.0f} s)", markup=False, soft_wrap=True)
+    if differ:
+        err_console.print(f"error: expected the regenerated files to equal those in {target}, got "
+                          f"{', '.join(differ)} different", markup=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAILED)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,8 @@ ENVIRONMENT_CONDITIONS = ("none", "head", "room")
 #: The thesis's figures (table 4.2; figure 4.8 without / with environment), for reports.
 THESIS_ATTRIBUTE_ACCURACY = {"shape": 0.9571, "texture": 0.9883, "category": 0.9991, "environment": 0.7650}
 THESIS_AFFORDANCE_ACCURACY = {"none": 0.9257, "with": 0.9681}
+#: The attributes an object's annotation names (besides its two environments).
+_ANNOTATED = frozenset(f.name for f in fields(ObjectAnnotation))
 
 
 @dataclass(frozen=True)
@@ -179,10 +181,13 @@ class KBEvaluation:
 
 
 def _view_posteriors(perceiver: AttributePerceiver, features: NDArray[np.floating],
-                     probs: NDArray[np.floating] | None, fit: SuperquadricFit | None) -> dict[str, dict[str, AttributePosterior]]:
-    """attribute -> source -> posterior for one view (``fused`` included)."""
+                     probs: NDArray[np.floating] | None, fit: SuperquadricFit | None,
+                     cues: Any = None) -> dict[str, dict[str, AttributePosterior]]:
+    """attribute -> source -> posterior for one view (``fused`` included); ``cues`` are the
+    measures of the view's cloud (a :class:`~affordgrasp.geometry.cues.CloudCues`, from
+    :func:`superquadric_fits` with ``with_cues=True``), or None."""
     found = perceiver.sources(features=features, imagenet_probs=probs, superquadric=fit,
-                              residual_m=None if fit is None else fit.residual_m)
+                              residual_m=None if fit is None else fit.residual_m, cues=cues)
     out: dict[str, dict[str, AttributePosterior]] = {}
     for name, posteriors in found.items():
         if posteriors:
@@ -213,17 +218,20 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
                 features: NDArray[np.floating], imagenet_probs: NDArray[np.floating] | None,
                 fits: Sequence[SuperquadricFit | None], *, folds: int = 3,
                 head_options: HeadOptions = HeadOptions(), options: PerceptionOptions = PerceptionOptions(),
-                progress: Progress | None = None) -> KBEvaluation:
+                cues: Sequence[Any] | None = None, progress: Progress | None = None) -> KBEvaluation:
     """Run the experiment above.
 
     ``images``, ``features``, ``imagenet_probs`` and ``fits`` (the superquadric fitted to each
     view's cloud, None where the fit failed or the view has no cloud: then shape has no
-    superquadric source) are row for row over ``items``. ``progress`` is called with the
+    superquadric source) are row for row over ``items``, and so are ``cues`` (the measures of
+    each view's cloud, None where there are none) when given. ``progress`` is called with the
     stages ``"training heads"`` (per fold, then once for the heads on all of train) and
     ``"knowledge base"`` (per environment condition).
     """
     from sklearn.model_selection import GroupKFold
 
+    if cues is not None and len(cues) != len(items):
+        raise DatasetError(f"expected cloud cues per item ({len(items)}), got {len(cues)}")
     if not (len(images) == len(features) == len(fits) == len(items)):
         raise DatasetError(f"expected one image, feature row and fit per item ({len(items)}), got "
                            f"{len(images)}, {len(features)}, {len(fits)}")
@@ -245,6 +253,9 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
     def probs_of(i: int) -> NDArray[np.floating] | None:
         return None if imagenet_probs is None else imagenet_probs[i]
 
+    def cues_of(i: int) -> Any:
+        return None if cues is None else cues[i]
+
     # Out-of-fold posteriors for the training views, test posteriors from heads on all of train.
     posteriors: list[dict[str, dict[str, AttributePosterior]] | None] = [None] * len(items)
     train_idx = np.flatnonzero(train)
@@ -255,16 +266,18 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
         rows[train_idx[fit_rows]] = True
         fold_perceiver = perceiver(rows)
         for i in train_idx[held_rows]:
-            posteriors[i] = _view_posteriors(fold_perceiver, features[i], probs_of(i), fits[i])
+            posteriors[i] = _view_posteriors(fold_perceiver, features[i], probs_of(i), fits[i], cues=cues_of(i))
         report("training heads", k + 1, n_folds + 1)
     test_perceiver = perceiver(train)
     for i in np.flatnonzero(test):
-        posteriors[i] = _view_posteriors(test_perceiver, features[i], probs_of(i), fits[i])
+        posteriors[i] = _view_posteriors(test_perceiver, features[i], probs_of(i), fits[i], cues=cues_of(i))
     report("training heads", n_folds + 1, n_folds + 1)
 
     test_idx = np.flatnonzero(test)
     accuracy: dict[str, dict[str, float]] = {}
     for attribute in schema.attributes:
+        if attribute.name != "environment" and attribute.name not in _ANNOTATED:
+            continue  # an attribute no annotation names (a cloud cue, a meaning) has no accuracy
         sources = sorted({s for i in test_idx for s in posteriors[i].get(attribute.name, {})})
         for source in sources:
             hits = [_truth_correct(attribute.name, posteriors[i][attribute.name][source].best, items[i])
@@ -307,22 +320,34 @@ def evaluate_kb(schema: Schema, items: Sequence[EvaluationItem], images: Sequenc
                         n_test_views=len(test_idx))
 
 
-def superquadric_fits(dataset: BuiltinDataset, *, seed: int = 0,
-                     progress: Progress | None = None) -> list[SuperquadricFit | None]:
+def superquadric_fits(dataset: BuiltinDataset, *, seed: int = 0, progress: Progress | None = None,
+                      with_cues: bool = False
+                      ) -> list[SuperquadricFit | None] | list[tuple[SuperquadricFit | None, Any]]:
     """The superquadric fitted to every view's cloud (None where the view cannot be fitted);
-    ``progress("fitting superquadrics", done, total)`` after each view."""
+    ``progress("fitting superquadrics", done, total)`` after each view.
+
+    With ``with_cues``, one ``(fit, cues)`` pair per view instead: ``cues`` the
+    :class:`~affordgrasp.geometry.cues.CloudCues` of the view's pre-processed cloud, its fit and
+    the table plane (``view.table_plane()``), seen from the camera at the origin of the
+    view's frame; None where the view cannot be fitted or measured.
+    """
+    from affordgrasp.geometry.cues import cloud_cues
     from affordgrasp.pipeline.core import fit_cloud
 
-    out: list[SuperquadricFit | None] = []
+    out: list[Any] = []
     for k, view in enumerate(dataset.views):
         cloud = view.load_cloud(frame="camera")
+        fit = cues = None
         try:
             fitted = fit_cloud(cloud.points_m, viewpoint=np.zeros(3), support_plane=view.table_plane(),
                                rng=np.random.default_rng(seed))
-            out.append(fitted.superquadric)
+            fit = fitted.superquadric
+            if with_cues:
+                cues = cloud_cues(fitted.points_m, fit, support_plane=fitted.support_plane,
+                                  viewpoint_m=fitted.viewpoint_m)
         except AffordGraspError as exc:
-            logger.warning("%s: no superquadric (%s)", view.cloud_path.name, exc)
-            out.append(None)
+            logger.warning("%s: no %s (%s)", view.cloud_path.name, "superquadric" if fit is None else "cloud cues", exc)
+        out.append((fit, cues) if with_cues else fit)
         if progress is not None:
             progress("fitting superquadrics", k + 1, len(dataset.views))
     return out

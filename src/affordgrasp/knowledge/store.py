@@ -2,7 +2,8 @@
 
 Everything lives in the namespace ``ag: <urn:affordgrasp:>``:
 
-* ``ag:kb`` (a ``ag:KnowledgeBase``): its settings and ``ag:schemaJson``, the schema it uses.
+* ``ag:kb`` (a ``ag:KnowledgeBase``): its settings (``ag:smoothing``, ``ag:threshold``,
+  ``ag:unsureMargin``, ``ag:voteBayesFactor``, ...) and ``ag:schemaJson``, the schema it uses.
 * Attributes ``ag:attr_shape`` (a ``ag:Attribute``, ``ag:rank`` = place in the hierarchy),
   entities ``ag:shape_box`` (a ``ag:Entity``, ``ag:ofAttribute``), affordances
   ``ag:affordance_to_contain`` (a ``ag:Affordance``); each has an ``rdfs:label``.
@@ -13,7 +14,8 @@ Everything lives in the namespace ``ag: <urn:affordgrasp:>``:
   and its full posteriors and affordance truths as JSON literals (``ag:posteriorsJson``,
   ``ag:affordancesJson``) from which :func:`load_kb` relearns the same knowledge base.
 * Recorded predictions ``ag:Prediction`` with ``rdfs:label``, ``ag:predictedAffordance``
-  (those that hold), ``ag:bestAffordance``, ``ag:probability``, ``ag:reasoner``,
+  (those that hold), ``ag:bestAffordance``, ``ag:probability``, ``ag:margin`` (over the
+  second best), ``ag:unsure``, ``ag:reasoner``,
   ``ag:decidedBy`` (the attribute that moved it most) and ``ag:hasShape`` ... for the
   entities on its ranked path.
 
@@ -27,28 +29,35 @@ Example: which objects seen in the kitchen afford containing::
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Sequence
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from affordgrasp.errors import DatasetError, InputError
+from affordgrasp.errors import DatasetError, InputError, ModelError
 from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
-from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
+from affordgrasp.knowledge.kb import KnowledgeBase, Prediction, UncertaintyOptions
 from affordgrasp.knowledge.schema import Schema
 
-__all__ = ["NAMESPACE", "kb_to_graph", "save_kb", "load_kb", "load_graph", "load_schema", "query",
-           "record_predictions"]
+__all__ = ["NAMESPACE", "kb_to_graph", "save_kb", "load_kb", "load_graph", "load_schema", "load_shipped_kb", "query",
+           "record_predictions", "schema_digest"]
 
 NAMESPACE = "urn:affordgrasp:"
 _DECLARE_AG = "PREFIX ag:"
 # query() prepends these to a query that does not declare ag: itself.
 _QUERY_PREFIXES = f"{_DECLARE_AG} <{NAMESPACE}>\nPREFIX rdfs: <http://www.w3.org/2000/01/rdf-schema#>\n"
 FORMAT_VERSION = 1
+
+
+def schema_digest(schema: Schema) -> str:
+    """SHA-256 (hex) of the schema's JSON (keys sorted): equal for equal schemas, whatever their file."""
+    return hashlib.sha256(json.dumps(schema.to_dict(), sort_keys=True).encode("utf-8")).hexdigest()
 
 
 def _rdf():  # rdflib is imported on use: reading clouds or fitting needs none of it
@@ -84,7 +93,8 @@ def kb_to_graph(kb: KnowledgeBase) -> Any:
     graph.add((node, RDF.type, ag.KnowledgeBase))
     graph.add((node, ag.formatVersion, lit(FORMAT_VERSION)))
     graph.add((node, ag.schemaJson, lit(json.dumps(schema.to_dict(), sort_keys=True))))
-    for key, value in (("smoothing", kb.smoothing), ("threshold", kb.threshold)):
+    for key, value in (("smoothing", kb.smoothing), ("threshold", kb.threshold),
+                       ("unsureMargin", kb.uncertainty.margin), ("voteBayesFactor", kb.uncertainty.vote_bayes_factor)):
         graph.add((node, ag[key], lit(float(value), datatype=XSD.double)))
     graph.add((node, ag.treeMinSamplesLeaf, lit(int(kb.tree_min_samples_leaf))))
     graph.add((node, ag.randomState, lit(int(kb.random_state))))
@@ -214,10 +224,39 @@ def load_kb(path: str | Path) -> KnowledgeBase:
             rows.append((index, LabelledObservation(Observation(posteriors, name), affordances)))
     except (AttributeError, KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{path}: expected learnt objects with posteriors and affordances, got {exc!r}") from None
+    # Files written before predictions could be unsure have neither setting: the defaults then.
+    settings = {name: graph.value(kb_node, ag[key]) for name, key in (("margin", "unsureMargin"),
+                                                                       ("vote_bayes_factor", "voteBayesFactor"))}
+    try:
+        uncertainty = UncertaintyOptions(**{k: float(v.toPython()) for k, v in settings.items() if v is not None})
+    except (InputError, TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: expected ag:unsureMargin in [0, 1] and ag:voteBayesFactor >= 1, got {exc}") from None
     kb = KnowledgeBase(schema, smoothing=float(value(ag.smoothing)), threshold=float(value(ag.threshold)),
                        tree_min_samples_leaf=int(value(ag.treeMinSamplesLeaf)),
-                       random_state=int(value(ag.randomState)))
+                       random_state=int(value(ag.randomState)), uncertainty=uncertainty)
     return kb.fit([row for _, row in sorted(rows, key=lambda r: r[0])])
+
+
+@functools.cache
+def load_shipped_kb() -> KnowledgeBase:
+    """The knowledge base that ships with the package, ``affordgrasp/data/model/kb.ttl`` (one
+    object per process, shared: do not refit it). It was learnt from the posteriors the shipped
+    attribute heads give objects they never saw (``affordgrasp train shipped``).
+
+    Raises
+    ------
+    ModelError
+        The installed package lacks the file, or it is damaged.
+    """
+    found = resources.files("affordgrasp").joinpath("data", "model", "kb.ttl")
+    if not found.is_file():
+        raise ModelError("expected the shipped knowledge base affordgrasp/data/model/kb.ttl in the installed package, "
+                         "got none: regenerate it with 'affordgrasp train shipped'")
+    with resources.as_file(found) as path:
+        try:
+            return load_kb(path)
+        except DatasetError as exc:
+            raise ModelError(f"the shipped knowledge base is damaged: {exc}") from None
 
 
 def record_predictions(path: str | Path, predictions: Sequence[Prediction], observations: Sequence[Observation]) -> None:
@@ -238,6 +277,8 @@ def record_predictions(path: str | Path, predictions: Sequence[Prediction], obse
         graph.add((node, ag.reasoner, rdflib.Literal(prediction.reasoner)))
         graph.add((node, ag.bestAffordance, entity_iri("affordance", prediction.best)))
         graph.add((node, ag.probability, rdflib.Literal(prediction.affordances[0][1], datatype=XSD.double)))
+        graph.add((node, ag.margin, rdflib.Literal(prediction.margin, datatype=XSD.double)))
+        graph.add((node, ag.unsure, rdflib.Literal(bool(prediction.unsure))))
         for affordance in prediction.holds:
             graph.add((node, ag.predictedAffordance, entity_iri("affordance", affordance)))
         if prediction.decided_by is not None:

@@ -9,31 +9,55 @@ objects it has never seen.
 
 A model file (``.npz``) holds every head's arrays and a JSON header with the format
 version, the schema, the backbone and the feature size; nothing is pickled, so loading a
-file cannot run code.
+file cannot run code. The file is written byte for byte the same for the same heads (fixed
+member dates and order), so a model regenerated from the same data is the same file. A file
+that is not a model, or a damaged one, raises :class:`~affordgrasp.errors.ModelError`; heads
+asked for with another backbone or schema than they were trained with raise
+:class:`~affordgrasp.errors.ModelMismatchError`.
+
+The package ships one model in ``affordgrasp/data/model/`` (:func:`load_shipped_model`, its
+record :func:`shipped_manifest`), regenerated with ``affordgrasp train shipped``.
 """
 
 from __future__ import annotations
 
+import functools
+import io
 import json
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.base import BaseEstimator, ClassifierMixin
 
-from affordgrasp.errors import DatasetError, InputError, UnknownLabelError
+from affordgrasp.errors import (
+    AffordGraspError,
+    DatasetError,
+    InputError,
+    ModelError,
+    ModelMismatchError,
+    UnknownLabelError,
+)
 from affordgrasp.io.files import atomic_write
 from affordgrasp.knowledge.evidence import AttributePosterior
 from affordgrasp.knowledge.schema import Attribute, Schema
+from affordgrasp.knowledge.store import schema_digest
 
-__all__ = ["AttributeHead", "AttributeModel", "HeadOptions", "MODEL_FORMAT", "MODEL_VERSION"]
+__all__ = ["AttributeHead", "AttributeModel", "HeadOptions", "MODEL_FORMAT", "MODEL_VERSION", "SHIPPED_FILES",
+           "load_shipped_model", "shipped_file", "shipped_manifest", "write_npz"]
 
 MODEL_FORMAT = "affordgrasp-attribute-model"
 MODEL_VERSION = 1
+#: The shipped model's files in ``affordgrasp/data/model/``: heads, knowledge base, manifest.
+SHIPPED_FILES = {"model": "attributes.npz", "kb": "kb.ttl", "manifest": "manifest.json"}
+SHIPPED_MANIFEST_FORMAT = "affordgrasp-shipped-model"
+# Every member of a model file gets this date, so the same arrays make the same bytes.
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -200,6 +224,19 @@ class AttributeHead(ClassifierMixin, BaseEstimator):
         return head
 
 
+def write_npz(stream: BinaryIO, arrays: Mapping[str, NDArray[Any]]) -> None:
+    """``arrays`` as an ``.npz`` archive (what :func:`numpy.load` reads), members in the given
+    order with one fixed date, uncompressed: the same arrays always make the same bytes
+    (:func:`numpy.savez` stamps each member with the time of writing)."""
+    with zipfile.ZipFile(stream, mode="w", compression=zipfile.ZIP_STORED) as archive:
+        for name, value in arrays.items():
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.asanyarray(value), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, buffer.getvalue())
+
+
 @dataclass(frozen=True)
 class AttributeModel:
     """The heads of one schema's attributes, trained on one backbone's features.
@@ -228,41 +265,139 @@ class AttributeModel:
         return AttributePosterior(attribute, spec.entities, full, "head",
                                   f"image head ({self.backbone}): {head.classes_[best]} {proba[best]:.2f}")
 
+    @property
+    def schema_digest(self) -> str:
+        """SHA-256 (hex) of the schema the heads were trained on (:func:`~affordgrasp.knowledge.store.schema_digest`)."""
+        return schema_digest(self.schema)
+
+    def check_compatible(self, *, backbone: str | None = None, schema: Schema | None = None,
+                         where: str = "attribute model") -> None:
+        """Raise :class:`~affordgrasp.errors.ModelMismatchError` unless the heads were trained on
+        the backbone named ``backbone`` and on ``schema`` (each checked when given)."""
+        if backbone is not None and backbone != self.backbone:
+            raise ModelMismatchError(f"{where}: expected heads for backbone {backbone}, got heads trained on "
+                                     f"{self.backbone}")
+        if schema is not None and schema != self.schema:
+            if schema.name == self.schema.name:
+                raise ModelMismatchError(f"{where}: expected heads for schema {schema.name!r} (digest "
+                                         f"{schema_digest(schema)[:12]}), got heads trained on another version of "
+                                         f"it (digest {self.schema_digest[:12]})")
+            raise ModelMismatchError(f"{where}: expected heads for schema {schema.name!r}, got heads trained on "
+                                     f"schema {self.schema.name!r}")
+
     def save(self, path: str | Path) -> Path:
+        """Write the model (atomically, the same bytes for the same heads); returns the path."""
         path = Path(path)
         header = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "schema": self.schema.to_dict(),
-                  "backbone": self.backbone, "feature_dim": self.feature_dim, "attributes": list(self.heads),
-                  "training": dict(self.training)}
+                  "schema_digest": self.schema_digest, "backbone": self.backbone, "feature_dim": self.feature_dim,
+                  "attributes": list(self.heads), "training": dict(self.training)}
         arrays: dict[str, NDArray[Any]] = {"header": np.array(json.dumps(header, sort_keys=True))}
         for name, head in self.heads.items():
             arrays.update({f"{name}/{key}": value for key, value in head.arrays().items()})
-        atomic_write(path, lambda stream: np.savez(stream, **arrays))
+        atomic_write(path, lambda stream: write_npz(stream, arrays))
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> AttributeModel:
+    def load(cls, path: str | Path, *, backbone: str | None = None, schema: Schema | None = None) -> AttributeModel:
+        """Read a model written by :meth:`save`.
+
+        ``backbone`` (a backbone's name) and ``schema``, when given, are what the heads must have
+        been trained on.
+
+        Raises
+        ------
+        ModelError
+            No such file, not a model file, or a damaged one.
+        ModelMismatchError
+            Heads for another backbone or schema than ``backbone`` or ``schema``.
+        """
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as data:
+                if not hasattr(data, "files"):
+                    raise ValueError(f"a single {type(data).__name__}, not an archive of arrays")
                 header = json.loads(str(data["header"]))
                 arrays = {key: data[key] for key in data.files if key != "header"}
         except FileNotFoundError:
-            raise DatasetError(f"{path}: expected an attribute model file, got no such file") from None
+            raise ModelError(f"{path}: expected an attribute model file, got no such file") from None
+        except IsADirectoryError:
+            raise ModelError(f"{path}: expected an attribute model file, got a folder") from None
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
-            raise DatasetError(f"{path}: expected an attribute model (.npz), got {exc}") from None
+            raise ModelError(f"{path}: expected an attribute model (.npz), got {type(exc).__name__}: {exc}") from None
+        if not isinstance(header, dict):
+            raise ModelError(f"{path}: expected a JSON object as the model's header, got {type(header).__name__}")
         if header.get("format") != MODEL_FORMAT or header.get("version") != MODEL_VERSION:
-            raise DatasetError(f"{path}: expected {MODEL_FORMAT} version {MODEL_VERSION}, "
-                               f"got {header.get('format')!r} version {header.get('version')!r}")
-        schema = Schema.from_dict(header["schema"], where=str(path))
-        heads = {}
-        for name in header["attributes"]:
-            try:
-                heads[name] = AttributeHead.from_arrays(
-                    {key.split("/", 1)[1]: value for key, value in arrays.items() if key.startswith(f"{name}/")})
-            except KeyError as exc:
-                raise DatasetError(f"{path}: expected the arrays of head {name!r}, missing {exc}") from None
-            schema.check_labels(name, heads[name].classes_.tolist())
-            if heads[name].mean_.shape != (header["feature_dim"],):
-                raise DatasetError(f"{path}: expected head {name!r} on {header['feature_dim']} features, "
-                                   f"got {heads[name].mean_.shape[0]}")
-        return cls(schema, str(header["backbone"]), int(header["feature_dim"]), heads, header.get("training", {}))
+            raise ModelError(f"{path}: expected {MODEL_FORMAT} version {MODEL_VERSION}, "
+                             f"got {header.get('format')!r} version {header.get('version')!r}")
+        try:
+            model_schema = Schema.from_dict(header["schema"], where=str(path))
+            feature_dim, names = int(header["feature_dim"]), list(header["attributes"])
+            heads = {}
+            for name in names:
+                try:
+                    heads[name] = AttributeHead.from_arrays(
+                        {key.split("/", 1)[1]: value for key, value in arrays.items() if key.startswith(f"{name}/")})
+                except KeyError as exc:
+                    raise ModelError(f"{path}: expected the arrays of head {name!r}, missing {exc}") from None
+                model_schema.check_labels(name, heads[name].classes_.tolist())
+                if heads[name].mean_.shape != (feature_dim,):
+                    raise ModelError(f"{path}: expected head {name!r} on {feature_dim} features, "
+                                     f"got {heads[name].mean_.shape[0]}")
+            model = cls(model_schema, str(header["backbone"]), feature_dim, heads, dict(header.get("training", {})))
+        except ModelError:
+            raise
+        except (AffordGraspError, KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{path}: expected an attribute model as documented, got {type(exc).__name__}: "
+                             f"{exc}") from None
+        model.check_compatible(backbone=backbone, schema=schema, where=str(path))
+        return model
+
+
+# -- the model that ships with the package ---------------------------------------------------------
+def shipped_file(kind: str) -> Any:
+    """The shipped model's file of ``kind`` (``"model"``, ``"kb"`` or ``"manifest"``, see
+    :data:`SHIPPED_FILES`) as an :mod:`importlib.resources` traversable; read it with
+    :func:`importlib.resources.as_file` for a path."""
+    if kind not in SHIPPED_FILES:
+        raise UnknownLabelError(f"expected a shipped file in {', '.join(SHIPPED_FILES)}, got {kind!r}")
+    found = resources.files("affordgrasp").joinpath("data", "model", SHIPPED_FILES[kind])
+    if not found.is_file():
+        raise ModelError(f"expected the shipped model's {SHIPPED_FILES[kind]} in the installed package "
+                         f"(affordgrasp/data/model), got none: regenerate it with 'affordgrasp train shipped'")
+    return found
+
+
+@functools.cache
+def shipped_manifest() -> Mapping[str, Any]:
+    """What the shipped model was made from: backbone, schema, data, package versions, seed."""
+    text = shipped_file("manifest").read_text(encoding="utf-8")
+    try:
+        manifest = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"affordgrasp/data/model/{SHIPPED_FILES['manifest']}: expected JSON, got {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != SHIPPED_MANIFEST_FORMAT:
+        raise ModelError(f"affordgrasp/data/model/{SHIPPED_FILES['manifest']}: expected format "
+                         f"{SHIPPED_MANIFEST_FORMAT!r}, got {manifest.get('format') if isinstance(manifest, dict) else manifest!r}")
+    return manifest
+
+
+@functools.cache
+def load_shipped_model(*, backbone: str | None = None) -> AttributeModel:
+    """The attribute heads that ship with the package (one object per process, shared: do not
+    change it); ``backbone`` as for :meth:`AttributeModel.load`.
+
+    Raises
+    ------
+    ModelError
+        The installed package lacks the shipped model, or its files are damaged or disagree.
+    ModelMismatchError
+        The heads are for another backbone than ``backbone``.
+    """
+    with resources.as_file(shipped_file("model")) as path:
+        model = AttributeModel.load(path, backbone=backbone)
+    recorded = shipped_manifest().get("backbone", {}).get("name")
+    if recorded != model.backbone or shipped_manifest().get("schema", {}).get("digest") != model.schema_digest:
+        raise ModelError(f"affordgrasp/data/model: expected the manifest to record the heads' backbone "
+                         f"{model.backbone} and schema {model.schema.name!r}, got {recorded} and "
+                         f"{shipped_manifest().get('schema', {}).get('name')!r}")
+    return model

@@ -10,6 +10,10 @@ texture       trained head
 category      trained head; ImageNet classes through WordNet hypernyms
 environment   trained head (rooms the object is typical of); ImageNet objects
               in a scene image; a room the caller names
+cavity        the cloud's open cavity (share of the view seen through an opening)
+proportion    the cloud's flatness and elongation
+size          the cloud's largest extent
+meaning       ImageNet classes through what WordNet says they are for
 other         trained head, if the model has one
 ============  ===============================================================
 
@@ -27,10 +31,12 @@ from numpy.typing import NDArray
 
 from affordgrasp._checks import check_count
 from affordgrasp.errors import InputError
+from affordgrasp.geometry.cues import CloudCues
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp.knowledge.evidence import AttributePosterior, Observation
 from affordgrasp.knowledge.schema import Schema
 from affordgrasp.perception.backbone import Backbone, check_images
+from affordgrasp.perception.cues import CueRules, cavity_from_cues, proportion_from_cues, size_from_cues
 from affordgrasp.perception.fusion import FusionOptions, fuse
 from affordgrasp.perception.imagenet import imagenet_table
 from affordgrasp.perception.sources import (
@@ -40,6 +46,7 @@ from affordgrasp.perception.sources import (
     check_room,
     environment_from_imagenet,
     environment_from_room,
+    meaning_from_imagenet,
     shape_from_superquadric,
 )
 
@@ -57,13 +64,16 @@ class PerceptionOptions:
         A scene image is seen whole and as ``scene_grid`` x ``scene_grid`` tiles, so that
         small objects in it reach the backbone at a size it recognises.
     use_label_free : bool
-        Use the superquadric, ImageNet and scene sources (False: trained heads and named
-        rooms only, as the thesis did).
+        Use the superquadric, ImageNet, scene and cloud-cue sources (False: trained heads and
+        named rooms only, as the thesis did).
+    shape_rules, cue_rules
+        Settings of the superquadric's shape source and of the cloud-cue sources.
     """
 
     scene_grid: int = 2
     use_label_free: bool = True
     shape_rules: ShapeRules = field(default_factory=ShapeRules)
+    cue_rules: CueRules = field(default_factory=CueRules)
     sources: SourceOptions = field(default_factory=SourceOptions)
     fusion: FusionOptions = field(default_factory=FusionOptions)
 
@@ -107,9 +117,10 @@ class AttributePerceiver:
 
     def perceive(self, *, image: NDArray[np.uint8] | None = None, superquadric: Superquadric | None = None,
                  residual_m: float | None = None, scene: NDArray[np.uint8] | None = None, room: str | None = None,
-                 name: str = "") -> Observation:
+                 name: str = "", cues: CloudCues | None = None) -> Observation:
         """Posteriors from whatever is given: ``image`` (h, w, 3) uint8 RGB crop of the object,
-        its fitted ``superquadric`` (and fit ``residual_m``), a ``scene`` image, a ``room`` name."""
+        its fitted ``superquadric`` (and fit ``residual_m``), a ``scene`` image, a ``room`` name,
+        the measures of its cloud (``cues``, :func:`~affordgrasp.geometry.cues.cloud_cues`)."""
         self.check_inputs(image=image, scene=scene, room=room)
         features = crop_probs = scene_probs = None
         if image is not None:
@@ -121,7 +132,7 @@ class AttributePerceiver:
             output = self.backbone(scene_tiles(scene, self.options.scene_grid))
             scene_probs = None if output.imagenet_probs is None else output.imagenet_probs.mean(axis=0)
         found = self.sources(features=features, imagenet_probs=crop_probs, superquadric=superquadric,
-                             residual_m=residual_m, scene_probs=scene_probs, room=room)
+                             residual_m=residual_m, scene_probs=scene_probs, room=room, cues=cues)
         return Observation({k: fuse(v, options=self.options.fusion) for k, v in found.items() if v}, name)
 
     def check_inputs(self, *, image: NDArray[np.uint8] | None = None, scene: NDArray[np.uint8] | None = None,
@@ -140,10 +151,12 @@ class AttributePerceiver:
     def sources(self, *, features: NDArray[np.floating] | None = None,
                 imagenet_probs: NDArray[np.floating] | None = None, superquadric: Superquadric | None = None,
                 residual_m: float | None = None, scene_probs: NDArray[np.floating] | None = None,
-                room: str | None = None) -> dict[str, list[AttributePosterior]]:
+                room: str | None = None, cues: CloudCues | None = None) -> dict[str, list[AttributePosterior]]:
         """What each source says, attribute by attribute, before fusion: from the crop's backbone
         ``features`` (d,) and ``imagenet_probs`` (1000,), the superquadric, the scene's mean
-        ImageNet probabilities (1000,) and a room name."""
+        ImageNet probabilities (1000,), a room name and the measures of the object's cloud
+        (``cues``: the cavity, proportion and size sources, where the schema has those
+        attributes and the measure is known)."""
         found: dict[str, list[AttributePosterior]] = {a.name: [] for a in self.schema.attributes}
         label_free = self.options.use_label_free
         if features is not None and self.model is not None:
@@ -157,6 +170,9 @@ class AttributePerceiver:
         if "category" in found and imagenet_probs is not None and label_free:
             self._add(found, category_from_imagenet(self.schema.attribute("category"), imagenet_probs, table,
                                                     options=self.options.sources))
+        if "meaning" in found and imagenet_probs is not None and label_free:
+            self._add(found, meaning_from_imagenet(self.schema.attribute("meaning"), imagenet_probs, table,
+                                                   options=self.options.sources))
         if "environment" in found:
             environment = self.schema.attribute("environment")
             if room is not None:
@@ -164,6 +180,11 @@ class AttributePerceiver:
             if scene_probs is not None and label_free:
                 self._add(found, environment_from_imagenet(environment, scene_probs, table,
                                                            options=self.options.sources))
+        if cues is not None and label_free:
+            for attribute, source in (("cavity", cavity_from_cues), ("proportion", proportion_from_cues),
+                                      ("size", size_from_cues)):
+                if attribute in found:
+                    self._add(found, source(self.schema.attribute(attribute), cues, rules=self.options.cue_rules))
         return found
 
     @staticmethod

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from affordgrasp.geometry.cues import CloudCues, CueOptions, cloud_cues
 from affordgrasp.geometry.fitting import FitOptions, SuperquadricFit, fit_superquadric
 from affordgrasp.geometry.hand import HandProfile, load_hand
 from affordgrasp.geometry.poses import GraspPose, PoseOptions, hand_poses
@@ -28,7 +29,7 @@ from affordgrasp.geometry.regions import GraspRegion, RegionOptions, find_region
 from affordgrasp.geometry.scoring import ScoringOptions, constrained_grasps
 from affordgrasp.geometry.slabs import SlabOptions
 from affordgrasp.geometry.triangulation import CandidateOptions, GraspCandidates, grasp_candidates
-from affordgrasp.errors import InputError
+from affordgrasp.errors import DegenerateCloudError, InputError
 from affordgrasp._checks import check_cloud
 from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.preprocess import Preprocessed, PreprocessOptions, preprocess
@@ -238,7 +239,8 @@ def _pipeline_fit() -> FitOptions:
 
 @dataclass(frozen=True)
 class PipelineOptions:
-    """Settings of every stage; ``reasoner`` is the knowledge base's (``"bayes"`` or ``"tree"``)."""
+    """Settings of every stage; ``reasoner`` is the knowledge base's (``"bayes"`` or ``"tree"``),
+    ``cues`` the measures of the pre-processed cloud (:mod:`affordgrasp.geometry.cues`)."""
 
     preprocess: PreprocessOptions = field(default_factory=_pipeline_preprocess)
     fit: FitOptions | None = field(default_factory=_pipeline_fit)
@@ -249,6 +251,7 @@ class PipelineOptions:
     scoring: ScoringOptions = field(default_factory=ScoringOptions)
     perception: PerceptionOptions = field(default_factory=PerceptionOptions)
     reasoner: str = "bayes"
+    cues: CueOptions = field(default_factory=CueOptions)
 
 
 class Pipeline:
@@ -257,10 +260,15 @@ class Pipeline:
 
     Parameters
     ----------
-    kb : KnowledgeBase
-        A fitted knowledge base (e.g. :func:`~affordgrasp.knowledge.store.load_kb`).
+    kb : KnowledgeBase, optional
+        A fitted knowledge base (e.g. :func:`~affordgrasp.knowledge.store.load_kb`). By default
+        the one shipped in the package (:func:`~affordgrasp.knowledge.store.load_shipped_kb`),
+        with the shipped heads unless ``model`` is given.
     model : AttributeModel, optional
         Trained attribute heads; without them only label-free sources and named rooms speak.
+        Heads for another backbone or schema than the pipeline's raise
+        :class:`~affordgrasp.errors.ModelMismatchError`. For the label-free sources alone, give
+        a knowledge base and no model (e.g. ``Pipeline(builtin_knowledge_base())``).
     backbone : Backbone, optional
         Image features; by default an :class:`~affordgrasp.perception.backbone.EfficientNetLite0`,
         which loads its runtime graph on the first image.
@@ -269,8 +277,15 @@ class Pipeline:
     options : PipelineOptions
     """
 
-    def __init__(self, kb: KnowledgeBase, *, model: AttributeModel | None = None, backbone: Backbone | None = None,
-                 hand: HandProfile | str = "icub", options: PipelineOptions = PipelineOptions()) -> None:
+    def __init__(self, kb: KnowledgeBase | None = None, *, model: AttributeModel | None = None,
+                 backbone: Backbone | None = None, hand: HandProfile | str = "icub",
+                 options: PipelineOptions = PipelineOptions()) -> None:
+        if kb is None:  # the shipped model: heads and the knowledge base learnt from what they say
+            from affordgrasp.knowledge.store import load_shipped_kb
+            from affordgrasp.perception.heads import load_shipped_model
+
+            kb = load_shipped_kb()
+            model = load_shipped_model() if model is None else model
         if not hasattr(kb, "tree_"):
             raise InputError("expected a fitted knowledge base, got one that was never fitted")
         kb.schema.check_labels("affordance", [options.scoring.contain_affordance])
@@ -278,7 +293,8 @@ class Pipeline:
             from affordgrasp.perception.backbone import EfficientNetLite0
 
             backbone = EfficientNetLite0()  # the runtime graph loads on the first image
-        # Checks the heads against the schema and the backbone.
+        if model is not None:
+            model.check_compatible(backbone=backbone.name, schema=kb.schema)
         self.perceiver = AttributePerceiver(kb.schema, model=model, backbone=backbone, options=options.perception)
         self.kb = kb
         self.hand = hand if isinstance(hand, HandProfile) else load_hand(hand)
@@ -315,8 +331,20 @@ class Pipeline:
         clock = time.perf_counter()
         candidates = grasp_candidates(fitted.superquadric, fitted.points_m, options=self.options.candidates)
         timings["candidates"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        cues = self._measure(fitted, up)
+        timings["cues"] = time.perf_counter() - clock
         return self._conclude(fitted, candidates, timings, start, image=image, scene=scene, room=room, up=up,
-                              frame_id=frame_id, name=name)
+                              frame_id=frame_id, name=name, cues=cues)
+
+    def _measure(self, fitted: FittedCloud, up: ArrayLike | None) -> CloudCues | None:
+        """The measures of the pre-processed cloud, or None (logged) when it has too few points."""
+        try:
+            return cloud_cues(fitted.points_m, fitted.superquadric, support_plane=fitted.support_plane,
+                              viewpoint_m=fitted.viewpoint_m, up=up, options=self.options.cues)
+        except DegenerateCloudError as exc:
+            logger.warning("no cloud cues: %s", exc)
+            return None
 
     def reconsider(self, result: PredictionResult, *, image: NDArray[np.uint8] | None = None,
                    scene: NDArray[np.uint8] | None = None, room: str | None = None,
@@ -324,24 +352,27 @@ class Pipeline:
         """Perception, reasoning and the affordance-constrained grasps again on ``result``'s fit
         and candidates, with other context (``image``, ``scene`` and ``room`` as for
         :meth:`predict`): what the pipeline concludes about the same observation elsewhere,
-        without fitting again. The pre-processing, fit and candidate timings are ``result``'s.
+        without fitting again. The pre-processing, fit, candidate and cue timings are ``result``'s.
         """
         self.perceiver.check_inputs(image=image, scene=scene, room=room)
-        timings = {stage: result.timings_s[stage] for stage in ("preprocess", "fit", "candidates")}
+        timings = {stage: result.timings_s[stage] for stage in ("preprocess", "fit", "candidates", "cues")
+                   if stage in result.timings_s}
         start = time.perf_counter() - sum(timings.values())
-        # The vertical found before (from the support plane, or else the fit) stays the vertical.
+        # The vertical found before (from the support plane, or else the fit) stays the vertical,
+        # and the cloud's measures stay the measures.
         return self._conclude(result.fitted, result.candidates, timings, start, image=image, scene=scene, room=room,
                               up=result.grasps.vertical, frame_id=result.frame_id,
-                              name=result.name if name is None else name)
+                              name=result.name if name is None else name, cues=result.cues)
 
     def _conclude(self, fitted: FittedCloud, candidates: GraspCandidates, timings: dict[str, float], start: float, *,
                   image: NDArray[np.uint8] | None, scene: NDArray[np.uint8] | None, room: str | None,
-                  up: ArrayLike | None, frame_id: str, name: str) -> PredictionResult:
-        """Perception, reasoning and constrained grasps on a fit; ``start`` is the run's clock start."""
+                  up: ArrayLike | None, frame_id: str, name: str, cues: CloudCues | None = None) -> PredictionResult:
+        """Perception, reasoning and constrained grasps on a fit (and the measures of its cloud,
+        ``cues``); ``start`` is the run's clock start."""
         clock = time.perf_counter()
         observation = self.perceiver.perceive(image=image, superquadric=fitted.superquadric,
                                               residual_m=fitted.superquadric.residual_m, scene=scene, room=room,
-                                              name=name)
+                                              name=name, cues=cues)
         timings["perception"] = time.perf_counter() - clock
         clock = time.perf_counter()
         prediction = self.kb.predict(observation, reasoner=self.options.reasoner)
@@ -356,4 +387,4 @@ class Pipeline:
         timings["regions"] = time.perf_counter() - clock
         timings["total"] = time.perf_counter() - start
         return PredictionResult(name, frame_id, fitted, candidates, observation, prediction, grasps,
-                                MappingProxyType(timings))
+                                MappingProxyType(timings), cues=cues)

@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from affordgrasp.geometry.cues import CloudCues
 from affordgrasp.geometry.scoring import ConstrainedGrasps
 from affordgrasp.geometry.triangulation import GraspCandidates
 from affordgrasp.knowledge.evidence import Observation
@@ -47,6 +48,9 @@ class PredictionResult:
         Grasp regions before and after the affordance constraint.
     timings_s
         Wall time per stage, seconds.
+    cues
+        The measures of the pre-processed cloud (open cavity, extents, flatness, elongation),
+        or None when they could not be taken.
     """
 
     name: str
@@ -57,6 +61,7 @@ class PredictionResult:
     prediction: Prediction
     grasps: ConstrainedGrasps
     timings_s: Mapping[str, float]
+    cues: CloudCues | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready result following ``affordgrasp/data/prediction.schema.json``."""
@@ -72,6 +77,7 @@ class PredictionResult:
             "support_plane": fitted["support_plane"],
             "superquadric": fitted["superquadric"],
             "fit": fitted["fit"],
+            "cues": None if self.cues is None else self.cues.to_dict(),
             "attributes": {
                 name: {"best": p.best, "probability": float(p.probabilities.max()), "source": p.source,
                        "reason": p.reason,
@@ -81,6 +87,9 @@ class PredictionResult:
             "affordances": [{"name": a, "probability": float(p)} for a, p in self.prediction.affordances],
             "holds": list(self.prediction.holds),
             "reasoner": self.prediction.reasoner,
+            "margin": float(self.prediction.margin),
+            "entropy": float(self.prediction.entropy),
+            "unsure": bool(self.prediction.unsure),
             "explanation": explanation,
             "grasps": {
                 "contain": self.grasps.contain,
