@@ -84,7 +84,8 @@ def test_predict_uses_the_shipped_model_by_default(small_builtin):
 
 def _unsure_kb(path):
     from affordgrasp.datasets.annotations import builtin_knowledge_base
-    from affordgrasp.knowledge.kb import KnowledgeBase, UncertaintyOptions
+    from affordgrasp.knowledge.kb import KnowledgeBase
+    from affordgrasp.knowledge.prediction import UncertaintyOptions
     from affordgrasp.knowledge.store import save_kb
 
     kb = builtin_knowledge_base()

@@ -8,7 +8,8 @@ import pytest
 
 from affordgrasp.errors import InputError
 from affordgrasp.knowledge.evidence import LabelledObservation, observation_from_labels
-from affordgrasp.knowledge.kb import KnowledgeBase, UncertaintyOptions
+from affordgrasp.knowledge.kb import KnowledgeBase
+from affordgrasp.knowledge.prediction import UncertaintyOptions
 from affordgrasp.knowledge.schema import Attribute, Schema
 from affordgrasp.knowledge.store import load_kb, save_kb
 

@@ -1,7 +1,8 @@
 """The affordance knowledge base: schema, evidence, reasoners, RDF store (thesis section 4.2)."""
 
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
-from affordgrasp.knowledge.kb import KnowledgeBase, Prediction
+from affordgrasp.knowledge.kb import KnowledgeBase
+from affordgrasp.knowledge.prediction import Prediction
 from affordgrasp.knowledge.schema import Schema, default_schema
 from affordgrasp.knowledge.store import load_kb, query, save_kb
 

@@ -42,7 +42,8 @@ import numpy as np
 from affordgrasp.errors import DatasetError, InputError, ModelError
 from affordgrasp.io.files import atomic_write_bytes
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
-from affordgrasp.knowledge.kb import KnowledgeBase, Prediction, UncertaintyOptions
+from affordgrasp.knowledge.kb import KnowledgeBase
+from affordgrasp.knowledge.prediction import Prediction, UncertaintyOptions
 from affordgrasp.knowledge.schema import Schema
 
 __all__ = ["NAMESPACE", "kb_to_graph", "save_kb", "load_kb", "load_graph", "load_schema", "load_shipped_kb", "query",

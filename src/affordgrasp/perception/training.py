@@ -9,7 +9,7 @@ attribute that has labels, folds grouped by object instance. An image is anythin
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np

@@ -14,7 +14,7 @@ from affordgrasp.geometry.cues import CloudCues
 from affordgrasp.geometry.scoring import ConstrainedGrasps
 from affordgrasp.geometry.triangulation import GraspCandidates
 from affordgrasp.knowledge.evidence import Observation
-from affordgrasp.knowledge.kb import Prediction
+from affordgrasp.knowledge.prediction import Prediction
 
 if TYPE_CHECKING:  # core makes the fit and builds this result from it, so it imports this module
     from affordgrasp.pipeline.core import FittedCloud
