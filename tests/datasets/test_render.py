@@ -27,13 +27,8 @@ from affordgrasp.geometry.camera import (
     transform_points,
 )
 
-finite = dict(allow_nan=False, allow_infinity=False)
-intrinsics_strategy = st.builds(
-    CameraIntrinsics,
-    width=st.integers(16, 800), height=st.integers(16, 600),
-    fx=st.floats(100, 1500, **finite), fy=st.floats(100, 1500, **finite),
-    cx=st.floats(-5, 700, **finite), cy=st.floats(-5, 500, **finite),
-)
+from tests.geometry.strategies import finite, intrinsics_strategy
+
 
 
 def test_depth_noise_rejects_a_negative_scale() -> None:

@@ -6,7 +6,18 @@ import numpy as np
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from affordgrasp.geometry.camera import CameraIntrinsics
 from affordgrasp.geometry.superquadric import Superquadric
+
+
+# Finite floats only; camera intrinsics of any plausible sensor.
+finite = dict(allow_nan=False, allow_infinity=False)
+intrinsics_strategy = st.builds(
+    CameraIntrinsics,
+    width=st.integers(16, 800), height=st.integers(16, 600),
+    fx=st.floats(100, 1500, **finite), fy=st.floats(100, 1500, **finite),
+    cx=st.floats(-5, 700, **finite), cy=st.floats(-5, 500, **finite),
+)
 
 
 @st.composite

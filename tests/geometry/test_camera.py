@@ -19,13 +19,8 @@ from affordgrasp.geometry.camera import (
     transform_points,
 )
 
-finite = dict(allow_nan=False, allow_infinity=False)
-intrinsics_strategy = st.builds(
-    CameraIntrinsics,
-    width=st.integers(16, 800), height=st.integers(16, 600),
-    fx=st.floats(100, 1500, **finite), fy=st.floats(100, 1500, **finite),
-    cx=st.floats(-5, 700, **finite), cy=st.floats(-5, 500, **finite),
-)
+from tests.geometry.strategies import finite, intrinsics_strategy
+
 # A 640 x 480 camera with the Kinect v1 defaults.
 VGA = CameraIntrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
 
