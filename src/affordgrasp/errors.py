@@ -21,6 +21,7 @@ __all__ = [
     "FitError",
     "UnknownLabelError",
     "OutputError",
+    "QueryTimeoutError",
 ]
 
 
@@ -78,3 +79,7 @@ class OutputError(AffordGraspError, OSError):
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else ""
+
+
+class QueryTimeoutError(AffordGraspError, TimeoutError):
+    """A knowledge-base query was stopped at its time limit (the query itself was valid)."""

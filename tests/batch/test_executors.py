@@ -18,7 +18,8 @@ from affordgrasp.batch.jobs import BackboneSpec, PipelineSpec, ViewItem, image_f
 from affordgrasp.cli import app
 from affordgrasp.datasets.builtin import build_builtin, load_builtin
 from affordgrasp.errors import DatasetError, InputError, UnknownLabelError
-from affordgrasp.batch.executors import LocalExecutor, ProcessExecutor, RayExecutor, make_executor
+from affordgrasp.batch.executors import LocalExecutor, ProcessExecutor, make_executor
+from affordgrasp.batch.ray_executor import RayExecutor
 
 runner = CliRunner()
 TIMING_KEYS = ("timings_s", "time_s")
@@ -215,6 +216,6 @@ def test_make_executor_names_and_options(monkeypatch):
         ProcessExecutor(2, start_method="fork")
     with pytest.raises(InputError, match="top-level function"):
         ProcessExecutor(1).map(lambda x: x, [1])
-    monkeypatch.setattr("affordgrasp.batch.executors.util.find_spec", lambda name: None)
+    monkeypatch.setattr("affordgrasp.batch.ray_executor.util.find_spec", lambda name: None)
     with pytest.raises(InputError, match=r"pip install 'affordgrasp\[ray\]'"):
         make_executor("ray")

@@ -143,3 +143,27 @@ def test_the_cli_and_the_geometry_commands_start_without_torch_or_scikit_learn(c
             "assert not late, f'imported at start-up: {late}'\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
+
+
+def test_a_viewpoint_inside_the_cloud_says_what_to_give(clouds):
+    """A cloud in a table or base frame has the origin inside or behind it: the error teaches the fix."""
+    full = np.asarray(trimesh.load(clouds["full"]).vertices)
+    centre = ",".join(f"{v:.4f}" for v in full.mean(axis=0))
+    result = _invoke("fit", str(clouds["full"]), "--viewpoint", centre)
+    assert result.exit_code == 3 and result.stderr.count("\n") == 1, result.output
+    assert "--viewpoint X,Y,Z" in result.stderr and "in the cloud's frame" in result.stderr
+    assert "--complete" in result.stderr
+
+
+def test_fit_presamples_a_large_cloud_as_predict_does(tmp_path):
+    from affordgrasp.cli._common import PRESAMPLE_FACTOR
+    from affordgrasp.preprocess import PreprocessOptions
+
+    budget = PRESAMPLE_FACTOR * PreprocessOptions().max_points
+    points = view_cloud(TRUTH, np.random.default_rng(3), n_points=budget + 5000, noise=0.002).points_m
+    result = _invoke("fit", str(write_cloud(tmp_path / "large.ply", points)), "--complete", "--json")
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    steps = {s["step"]: s for s in payload["preprocessing"]}
+    assert (steps["presample"]["points_in"], steps["presample"]["points_out"]) == (budget + 5000, budget)
+    assert np.allclose(sorted(payload["superquadric"]["scale_m"]), sorted(TRUTH.scale), atol=0.004)

@@ -52,7 +52,8 @@ def test_damaged_numpy_files(tmp_path):
     assert_format_error(tmp_path / "color.npy", "expected columns r g b as integers 0-255, got 300")
     whole = (tmp_path / "four.npy").read_bytes()
     (tmp_path / "cut.npy").write_bytes(whole[:-20])
-    assert_format_error(tmp_path / "cut.npy", "malformed")
+    assert_format_error(tmp_path / "cut.npy",
+                        r"truncated: array: header shape \(5, 4\) of float64 needs 160 bytes, file holds 140")
     np.savez(tmp_path / "nopoints.npz", xyz=np.zeros((2, 3)))
     assert_format_error(tmp_path / "nopoints.npz", r"expected key 'points', got \['xyz'\]")
     np.savez(tmp_path / "shape.npz", points=np.zeros((2, 3)), colors=np.zeros((3, 3), dtype=np.uint8))

@@ -76,8 +76,9 @@ def test_bad_points(points, error, pattern):
 def test_too_few_points_after_a_step():
     rng = np.random.default_rng(0)
     table = np.column_stack([rng.uniform(-0.3, 0.3, (5000, 2)), np.full(5000, 0.8)])
-    above = np.array([[0.0, 0.0, 0.75], [0.01, 0.0, 0.74], [0.0, 0.01, 0.76]])
-    pattern = "after support-plane removal: expected at least 10 points, got 3"
+    # A tiny object, six points of one surface 5 cm above the table: a support, but too few remain.
+    above = np.column_stack([rng.uniform(0.001, 0.009, (6, 2)), np.full(6, 0.75)])
+    pattern = "after support-plane removal: expected at least 10 points, got 6"
     with pytest.raises(DegenerateCloudError, match=pattern):
         preprocess(np.vstack([table, above]), rng=rng)
 

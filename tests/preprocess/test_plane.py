@@ -22,7 +22,9 @@ KEEP_ALL = PreprocessOptions(max_points=None)
 @settings(max_examples=25, deadline=None)
 @given(
     shape=st.sampled_from(["box", "sphere"]),
-    tilt_deg=st.floats(15.0, 65.0),
+    # Views from 15 to 60 degrees above the table; from steeper, too little of the table may show
+    # past the object for it to count as a support (the pre-processing report says so).
+    tilt_deg=st.floats(15.0, 60.0),
     roll_rad=st.floats(0.0, 2 * np.pi),
     distance_m=st.floats(0.5, 1.2),
     size_m=st.floats(0.08, 0.2),

@@ -6,7 +6,6 @@ from affordgrasp.batch.executors import (
     ItemResult,
     LocalExecutor,
     ProcessExecutor,
-    RayExecutor,
     Setup,
     make_executor,
 )
@@ -20,6 +19,7 @@ from affordgrasp.batch.jobs import (
     predict_views,
     view_rng,
 )
+from affordgrasp.batch.ray_executor import RayExecutor
 from affordgrasp.progress import Progress
 
 __all__ = ["EXECUTORS", "BackboneSpec", "Executor", "ItemResult", "LocalExecutor", "PipelineSpec", "ProcessExecutor",

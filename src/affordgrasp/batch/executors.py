@@ -41,10 +41,15 @@ Workers
 :class:`LocalExecutor` runs everything in the calling thread. :class:`ProcessExecutor` starts
 a ``concurrent.futures`` process pool for each ``map`` call with the ``spawn`` (default) or
 ``forkserver`` start method -- never ``fork``, which is unsafe once a library (torch, ONNX
-Runtime, BLAS) has started its threads. :class:`RayExecutor` starts one Ray actor per worker for each ``map`` call, each
-holding one CPU, and gathers results with ``ray.wait`` as they finish. Process and Ray workers
+Runtime, BLAS) has started its threads. :class:`~affordgrasp.batch.ray_executor.RayExecutor`
+starts one Ray actor per worker for each ``map`` call, each holding one CPU, and gathers results
+with ``ray.wait`` as they finish. Process and Ray workers
 limit torch, OpenMP and BLAS to one thread, so ``n`` workers use ``n`` cores; the local
 executor leaves the calling process's thread settings alone.
+
+A ``map`` call that ends early (an exception or an interrupt in the caller) stops its process
+workers at once, each after its item's cleanup; they leave Ctrl-C to the caller
+(:mod:`affordgrasp.batch._stopping`).
 
 ``fn`` and ``setup`` must be importable by the workers: top-level functions and classes of an
 installed module. Items, setups and values cross to and from process workers through
@@ -58,7 +63,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import copyreg
-import functools
 import io
 import logging
 import multiprocessing
@@ -67,15 +71,15 @@ import pickle
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from importlib import util
 from types import MappingProxyType
 from typing import Any, Generic, Protocol, TypeVar
 
 from affordgrasp._checks import check_count
+from affordgrasp.batch._stopping import install_worker_handlers, running_item, sigint_ignored_by_children, terminate
 from affordgrasp.errors import AffordGraspError, InputError
 from affordgrasp.progress import Progress
 
-__all__ = ["EXECUTORS", "Executor", "ItemResult", "LocalExecutor", "ProcessExecutor", "RayExecutor", "Setup",
+__all__ = ["EXECUTORS", "Executor", "ItemResult", "LocalExecutor", "ProcessExecutor", "Setup",
            "make_executor"]
 
 logger = logging.getLogger(__name__)
@@ -246,16 +250,18 @@ _process_worker: _RemoteWorker | None = None
 def _start_process_worker(payload: bytes) -> None:
     """Process-pool initializer: one worker per process."""
     global _process_worker
+    install_worker_handlers()  # Ctrl-C is the caller's to report; SIGTERM runs the item's cleanup
     _process_worker = _RemoteWorker(payload)
 
 
 def _run_in_process(payload: bytes) -> bytes:
     assert _process_worker is not None, "the pool initializer sets the worker"
-    try:
-        item = pickle.loads(payload)
-    except Exception as exc:
-        return _send(_Outcome(error=f"expected an item the worker can unpickle, got {_describe(exc)}"))
-    return _send(_process_worker.run(item))
+    with running_item():
+        try:
+            item = pickle.loads(payload)
+        except Exception as exc:
+            return _send(_Outcome(error=f"expected an item the worker can unpickle, got {_describe(exc)}"))
+        return _send(_process_worker.run(item))
 
 
 # -- what runs in the caller -----------------------------------------------------------------------
@@ -354,9 +360,11 @@ class ProcessExecutor:
         pool = concurrent.futures.ProcessPoolExecutor(
             max_workers=min(self.workers, len(todo)), mp_context=multiprocessing.get_context(self.start_method),
             initializer=_start_process_worker, initargs=(payload,))
+        stopped = False
         try:
-            futures = {pool.submit(_run_in_process, blob): index
-                       for index, blob in enumerate(blobs) if blob is not None}
+            with sigint_ignored_by_children():  # workers start while the items are submitted
+                futures = {pool.submit(_run_in_process, blob): index
+                           for index, blob in enumerate(blobs) if blob is not None}
             for future in concurrent.futures.as_completed(futures):
                 index = futures[future]
                 try:
@@ -365,102 +373,13 @@ class ProcessExecutor:
                     collector.fail(index, exc)
                 else:
                     collector.add(index, outcome)
+        except BaseException:
+            stopped = True
+            raise
         finally:
+            if stopped:  # an error or a signal: the items still running are not wanted
+                terminate(pool)
             pool.shutdown(wait=True, cancel_futures=True)
-        return collector.collected()
-
-
-@functools.cache
-def _ray_actor_class() -> Any:
-    import ray
-
-    return ray.remote(num_cpus=1)(_RemoteWorker)
-
-
-class RayExecutor:
-    """One Ray actor per worker, each holding one CPU, started for each ``map`` call.
-
-    Parameters
-    ----------
-    address
-        The cluster to connect to (``"auto"``, ``"ray://host:10001"``, ...); None starts a
-        local instance unless Ray is already initialised in this process (then that one is
-        used, whatever ``address`` says) or ``RAY_ADDRESS`` names one.
-    num_cpus
-        Workers to start (default: the cluster's CPUs), at most the cluster's CPUs and the
-        number of items; a local instance started here gets this many CPUs.
-
-    Notes
-    -----
-    Ray is imported on the first ``map`` call; an instance started then stays up for later
-    calls until ``ray.shutdown()`` or the end of the process. The workers import ``fn`` and
-    the setup, so affordgrasp (and the module defining ``fn``) must be installed on every node,
-    and files the items name must be readable there.
-    """
-
-    def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
-        check_count(num_cpus, "num_cpus", allow_none=True)
-        if util.find_spec("ray") is None:
-            raise InputError(f"expected Ray installed for the ray executor ({_RAY_INSTALL}), got no module 'ray'")
-        self.address = address
-        self.num_cpus = num_cpus
-
-    def __repr__(self) -> str:
-        return f"RayExecutor(address={self.address!r}, num_cpus={self.num_cpus})"
-
-    def _workers(self, ray: Any, n_items: int) -> int:
-        if not ray.is_initialized():
-            local = self.address is None and "RAY_ADDRESS" not in os.environ
-            ray.init(address=self.address, num_cpus=self.num_cpus if local else None,
-                     include_dashboard=False if local else None, logging_level=logging.WARNING)
-        cpus = int(ray.cluster_resources().get("CPU", 0))
-        if cpus < 1:
-            raise InputError(f"expected a Ray cluster with CPUs, got {dict(ray.cluster_resources())}")
-        wanted = self.num_cpus if self.num_cpus is not None else cpus
-        if wanted > cpus:
-            logger.warning("%d Ray workers asked for, but the cluster has %d CPUs: using %d", wanted, cpus, cpus)
-        return min(wanted, cpus, n_items)
-
-    def map(self, fn: Callable[..., R], items: Iterable[T], *, setup: Setup[Any] | None = None,
-            progress: Progress | None = None, stage: str = _DEFAULT_STAGE) -> list[ItemResult[T, R]]:
-        """See :class:`Executor`."""
-        import ray
-
-        todo = list(items)
-        collector = _Collector(todo, progress, stage)
-        if not todo:
-            return []
-        try:
-            payload = ray.cloudpickle.dumps((fn, setup))
-        except Exception as exc:
-            raise InputError(f"expected a function and setup Ray can serialise, got {_describe(exc)}") from None
-        actor_class = _ray_actor_class()
-        actors: list[Any] = []
-        try:
-            actors += [actor_class.remote(payload) for _ in range(self._workers(ray, len(todo)))]
-            queue = iter(range(len(todo)))
-            # One call in flight per actor: the next item goes to whichever actor finishes first.
-            running = {actor.run.remote(todo[index]): (index, actor) for actor, index in zip(actors, queue)}
-            while running:
-                (ref,), _ = ray.wait(list(running), num_returns=1)
-                index, actor = running.pop(ref)
-                try:
-                    collector.add(index, ray.get(ref))
-                except ray.exceptions.RayActorError as exc:  # the worker died: go on with the others
-                    collector.fail(index, exc)
-                    actors.remove(actor)
-                    if not actors:
-                        for rest in queue:
-                            collector.fail(rest, exc)
-                    continue
-                except ray.exceptions.RayError as exc:
-                    collector.fail(index, exc)
-                following = next(queue, None)
-                if following is not None:
-                    running[actor.run.remote(todo[following])] = (following, actor)
-        finally:
-            for actor in actors:
-                ray.kill(actor)
         return collector.collected()
 
 
@@ -481,4 +400,6 @@ def make_executor(name: str, *, workers: int | None = None, ray_address: str | N
         return LocalExecutor()
     if name == "process":
         return ProcessExecutor(workers)
+    from affordgrasp.batch.ray_executor import RayExecutor
+
     return RayExecutor(ray_address, num_cpus=workers)

@@ -142,20 +142,20 @@ def predict_views(dataset_root: str | Path, spec: PipelineSpec, *, executor: Exe
 
     One :class:`~affordgrasp.batch.executors.ItemResult` per view, in the data set's view order; its
     ``item`` is the :class:`ViewItem`, its ``value`` the JSON-ready dict. A view that cannot be
-    predicted (a damaged file, a degenerate cloud) is reported with its error and the others
-    still run. ``room`` is named to every view; view ``i`` draws from ``view_rng(seed, i)``.
+    predicted (a damaged or missing file, a degenerate cloud) is reported with its error and the
+    others still run. ``room`` is named to every view; view ``i`` draws from ``view_rng(seed, i)``.
     ``progress("predicting", done, total)`` is called after each finished view.
 
     Raises
     ------
     DatasetError
-        No complete data set at ``dataset_root``.
+        No data set at ``dataset_root`` (no index, or a malformed one).
     UnknownLabelError
         ``room`` is not one of the knowledge base's environments.
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InputError(f"expected seed as an integer >= 0, got {seed!r}")
-    dataset = load_builtin(Path(dataset_root).absolute())
+    dataset = load_builtin(Path(dataset_root).absolute(), allow_missing=True)  # a view without its files fails alone
     if room is not None:
         _check_room(spec, room)
     items = [ViewItem(index, view) for index, view in enumerate(dataset.views)]

@@ -69,7 +69,7 @@ JSON_NOT_SUMMARY = json_option("Print one JSON object instead of a summary.")
 
 
 def seed_option(help: str = "Seed of every random choice.") -> Any:
-    return typer.Option(0, "--seed", help=help)
+    return typer.Option(0, "--seed", min=0, help=help)
 
 
 # -- clouds ---------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from affordgrasp.cli._common import (
     output_folder,
     print_json,
     progress_bar,
+    refuse_overwriting_inputs,
     reported_errors,
     staged_progress,
 )
@@ -34,9 +35,10 @@ def demo_command(
     from affordgrasp.evaluation.demo import REPORT_ELEVATION_DEG, run_demo
 
     with reported_errors():
-        dataset = built_dataset(data, seed)
         models = models or data.parent / "models"
         cache = cache or data.parent / "cache" / "features"
+        refuse_overwriting_inputs({"--data": data}, {"--out": out, "--models": models, "--cache": cache})
+        dataset = built_dataset(data, seed)
         with output_folder(out), output_folder(models), output_folder(cache), progress_bar() as progress:
             summary = run_demo(dataset, out, models_dir=models, cache_dir=cache, seed=seed,
                                progress=staged_progress(progress))

@@ -10,7 +10,14 @@ import typer
 from rich.table import Table
 
 from affordgrasp.cli._app import app
-from affordgrasp.cli._common import console, load_cloud, print_json, reported_errors
+from affordgrasp.cli._common import (
+    check_output_file,
+    console,
+    load_cloud,
+    print_json,
+    refuse_overwriting_inputs,
+    reported_errors,
+)
 from affordgrasp.cli._options import (
     FRAME,
     HAND,
@@ -46,6 +53,8 @@ def fit_command(
     with reported_errors():
         if mesh_out is not None and mesh_out.suffix.lower() != ".ply":
             raise InputError(f"expected --mesh-out to end in .ply, got {mesh_out.name}")
+        refuse_overwriting_inputs({"CLOUD": cloud}, {"--mesh-out": mesh_out})
+        check_output_file(mesh_out)
         data, camera, options = load_cloud(cloud, units, viewpoint, raw)
         fitted = fit_cloud(
             data.points_m, colors_rgb=data.colors_rgb, viewpoint=camera, complete=complete,

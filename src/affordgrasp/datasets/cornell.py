@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "IMAGE_SHAPE_PX",
+    "MAX_VERTEX_PX",
     "CornellDataset",
     "CornellSample",
     "LabelledRectangle",
@@ -67,9 +68,14 @@ IMAGE_SHAPE_PX = (480, 640)
 
 _FILE_RE = re.compile(r"pcd(\d{4})(r\.png|\.txt|cpos\.txt|cneg\.txt)")
 _OBJECT_MAP = "z.txt"
-_Z_IMAGE_RE = re.compile(r"(?:pcd)?(\d+)(?:r\.png|\.txt)?")
+_Z_IMAGE_RE = re.compile(r"(?:pcd)?([0-9]{1,18})(?:r\.png|\.txt)?")
+# Integers of z.txt have at most 18 digits: ids are small, and int() refuses thousands of digits.
+_Z_OBJECT_RE = re.compile(r"-?[0-9]{1,18}")
+#: Largest vertex coordinate magnitude, pixels, in a rectangle file (images are 640 x 480).
+MAX_VERTEX_PX = 1e5
 _PCD_FIELDS = ("x", "y", "z", "rgb", "index")
 _PCD_HEADER_MAX_LINES = 20
+_PCD_HEADER_MAX_LINE = 4096
 _VERTICES_PER_RECTANGLE = 4
 
 
@@ -197,8 +203,9 @@ def read_rectangles(path: Path) -> tuple[tuple[LabelledRectangle, ...], int, tup
         if any(math.isnan(c) for v in vertices for c in v):
             n_nan += 1
             continue
-        if not all(math.isfinite(c) for v in vertices for c in v):
-            problems.append(f"line {numbered[start][0]}: expected finite vertices, got {vertices}")
+        if not all(math.isfinite(c) and abs(c) <= MAX_VERTEX_PX for v in vertices for c in v):
+            problems.append(f"line {numbered[start][0]}: expected finite vertices within "
+                            f"{MAX_VERTEX_PX:g} pixels, got {vertices}")
             continue
         rectangles.append(LabelledRectangle(tuple(vertices)))
     return tuple(rectangles), n_nan, tuple(problems)
@@ -210,7 +217,7 @@ def _pcd_header_problem(path: Path) -> str | None:
     try:
         with open(path, "rb") as f:
             for _ in range(_PCD_HEADER_MAX_LINES):
-                raw = f.readline()
+                raw = f.readline(_PCD_HEADER_MAX_LINE)
                 if not raw:
                     break
                 line = raw.decode("ascii").strip()
@@ -247,7 +254,7 @@ def _read_object_map(paths: Sequence[Path], skipped: list[Skipped]) -> dict[int,
             if not tokens:
                 continue
             image = _Z_IMAGE_RE.fullmatch(tokens[0])
-            if len(tokens) < 2 or image is None or not tokens[1].lstrip("-").isdigit():
+            if len(tokens) < 2 or image is None or _Z_OBJECT_RE.fullmatch(tokens[1]) is None:
                 skipped.append(Skipped(str(path), f"line {number}: expected '<image number> "
                                                   f"<object id> [<description>]', got {raw.strip()[:60]!r}"))
                 continue

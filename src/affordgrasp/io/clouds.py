@@ -25,8 +25,12 @@ Formats with an explicit point count (PCD, PLY, NumPy) may hold zero points; a t
 without a single point row is an error, as that is how a damaged export usually looks.
 
 Coordinates are scaled from the file's unit to metres; other fields (normals, intensities,
-indices) are returned as stored. Every problem with a file raises
-:class:`~affordgrasp.errors.CloudFormatError` naming the path.
+indices) are returned as stored. Non-finite coordinates (NaN, inf) are kept as they are; a finite
+coordinate or viewpoint translation beyond :data:`MAX_COORDINATE_M` is refused, as no sensor
+measures it and damaged or mislabelled binary data decodes to such values. A ``VIEWPOINT``
+quaternion must have unit norm (within :data:`QUATERNION_NORM_TOLERANCE`). Every problem with a
+file raises :class:`~affordgrasp.errors.CloudFormatError` naming the path; memory stays bounded
+by the file's size (counts in a header are checked against it before anything is allocated).
 
 Each format has its module (:mod:`~affordgrasp.io.pcd`, :mod:`~affordgrasp.io.ply`,
 :mod:`~affordgrasp.io.arrays`); this one holds the :class:`Cloud` they are read into, picks the
@@ -58,6 +62,8 @@ from affordgrasp.io.raw import RawCloud
 
 __all__ = [
     "Cloud",
+    "MAX_COORDINATE_M",
+    "QUATERNION_NORM_TOLERANCE",
     "UNIT_TO_METRES",
     "read_cloud",
     "write_cloud",
@@ -75,9 +81,15 @@ WRITE_ENCODINGS: Mapping[str, tuple[str, ...]] = MappingProxyType(
 )
 """Encodings :func:`write_cloud` accepts per extension (PLY ``binary`` is little-endian)."""
 
+MAX_COORDINATE_M = 1e6
+"""Largest finite coordinate magnitude :func:`read_cloud` accepts, in metres (1000 km)."""
+
+QUATERNION_NORM_TOLERANCE = 0.01
+"""How far from 1 the norm of a PCD ``VIEWPOINT`` quaternion may be (it is then normalised)."""
+
 # Errors third-party readers raise on damaged input; turned into CloudFormatError.
 _LIBRARY_ERRORS = (OSError, ValueError, TypeError, KeyError, IndexError, EOFError, struct.error,
-                   zipfile.BadZipFile, PlyParseError)
+                   OverflowError, zipfile.BadZipFile, PlyParseError)
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,9 +202,11 @@ def read_cloud(path: str | os.PathLike[str], *, units: str = "m") -> Cloud:
     sensor2cloud = None
     if raw.viewpoint is not None:
         sensor2cloud = _viewpoint_to_pose(raw.viewpoint, scale, path)
+    points_m = raw.points if scale == 1.0 else raw.points * scale
+    _check_magnitudes(points_m, path)
     logger.debug("read %d points from %s (units %s)", len(raw.points), path, units)
     return Cloud(
-        points_m=raw.points * scale,
+        points_m=points_m,
         colors_rgb=raw.colors,
         fields=raw.fields,
         width=raw.width,
@@ -207,6 +221,21 @@ def _unit_scale(units: str) -> float:
     return UNIT_TO_METRES[units]
 
 
+def _check_magnitudes(points_m: NDArray[np.float64], path: Path) -> None:
+    # fmin / fmax skip NaN: one pass each, and no temporary array for the usual cloud.
+    if points_m.size == 0 or (np.fmax.reduce(points_m, axis=None) <= MAX_COORDINATE_M
+                              and np.fmin.reduce(points_m, axis=None) >= -MAX_COORDINATE_M):
+        return
+    with np.errstate(invalid="ignore"):
+        absurd = (np.abs(points_m) > MAX_COORDINATE_M) & np.isfinite(points_m)
+    if np.any(absurd):
+        row = int(np.flatnonzero(absurd.any(axis=1))[0])
+        raise CloudFormatError(
+            f"{path}: malformed: expected coordinates within {MAX_COORDINATE_M:g} m, got "
+            f"{points_m[row].tolist()} at point {row} (damaged data, or a wrong encoding or units?)"
+        )
+
+
 def _viewpoint_to_pose(viewpoint: NDArray[np.float64], scale: float, path: Path) -> NDArray[np.float64]:
     translation, quat_wxyz = viewpoint[:3], viewpoint[3:]
     if not np.all(np.isfinite(viewpoint)) or not np.any(quat_wxyz):
@@ -214,9 +243,22 @@ def _viewpoint_to_pose(viewpoint: NDArray[np.float64], scale: float, path: Path)
             f"{path}: bad header: expected VIEWPOINT with a finite, non-zero quaternion, "
             f"got {viewpoint.tolist()}"
         )
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(quat_wxyz))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise CloudFormatError(
+            f"{path}: bad header: expected the VIEWPOINT quaternion qw qx qy qz of unit norm, "
+            f"got norm {norm:.6g} ({quat_wxyz.tolist()})"
+        )
+    translation_m = translation * scale
+    if np.any(np.abs(translation_m) > MAX_COORDINATE_M):
+        raise CloudFormatError(
+            f"{path}: bad header: expected the VIEWPOINT translation within {MAX_COORDINATE_M:g} m, "
+            f"got {translation_m.tolist()} m"
+        )
     pose = np.eye(4)
-    pose[:3, :3] = Rotation.from_quat(np.roll(quat_wxyz, -1)).as_matrix()  # scipy wants x y z w
-    pose[:3, 3] = translation * scale
+    pose[:3, :3] = Rotation.from_quat(np.roll(quat_wxyz / norm, -1)).as_matrix()  # scipy wants x y z w
+    pose[:3, 3] = translation_m
     return pose
 
 

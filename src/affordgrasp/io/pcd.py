@@ -5,6 +5,11 @@ read with numpy, which accepts any run of blanks between columns (pypcd4 wants e
 space). ``rgb`` / ``rgba`` are unpacked to colors (PCL packing ``0xAARRGGBB``); in ASCII files a
 color token is read as PCL writes it, the packed 32-bit integer in decimal, and a token that is
 not such an integer is taken as the float32 bit pattern, as some other writers store it.
+
+Sizes are checked before anything is allocated: the values per point (COUNT) against
+:data:`MAX_VALUES_PER_POINT`, binary data against POINTS times the record size, a compressed
+block against what LZF can expand to. Data must end where the header says (no trailing bytes,
+no data for POINTS 0), and an ASCII file's last row must end in a newline (else it was cut).
 """
 
 from __future__ import annotations
@@ -20,9 +25,9 @@ from numpy.typing import NDArray
 from pypcd4 import Encoding, MetaData, PointCloud
 
 from affordgrasp.errors import CloudFormatError
-from affordgrasp.io.raw import FIRST_CONTENT_LINE, XYZ, RawCloud
+from affordgrasp.io.raw import FIRST_CONTENT_LINE, XYZ, RawCloud, check_not_text
 
-__all__ = ["PCD_KEYS", "read_pcd", "parse_pcd", "pcd_writer"]
+__all__ = ["MAX_VALUES_PER_POINT", "PCD_KEYS", "read_pcd", "parse_pcd", "pcd_writer"]
 
 PCD_KEYS = frozenset(
     {"VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA"}
@@ -33,6 +38,12 @@ _PCD_COLOR_FIELDS = ("rgb", "rgba")
 # pypcd4 renames padding fields ("_") to a random name with this prefix.
 _PCD_PADDING_PREFIX = "#$%&~~"
 _UINT32_LIMIT = 2.0**32
+MAX_VALUES_PER_POINT = 65536
+"""Most values (the sum of COUNT over the fields) a PCD point may have; the widest descriptors PCL
+writes (ESF 640, SHOT colour 1344) are far below it, and a damaged COUNT is refused before the
+record layout is built."""
+# One LZF back-reference of 3 bytes expands to at most 264 bytes.
+_LZF_MAX_EXPANSION = 88
 
 
 def read_pcd(path: Path) -> RawCloud:
@@ -50,11 +61,17 @@ def parse_pcd(raw: bytes, path: Path) -> RawCloud:
         table = _read_pcd_ascii(body, metadata, path)
     else:
         _check_pcd_binary_size(body, metadata, path)
+        if metadata.data == Encoding.BINARY:
+            check_not_text(body, path, "binary")
         # pypcd4 decodes the payload behind its own rendering of the (validated) header.
         normalised = metadata.compose_header().encode("ascii") + body
-        table = PointCloud.from_fileobj(io.BytesIO(normalised)).pc_data
+        try:
+            table = PointCloud.from_fileobj(io.BytesIO(normalised)).pc_data
+        except (RuntimeError, TypeError, ValueError) as exc:  # pypcd4 and lzf on a corrupt LZF block
+            raise CloudFormatError(f"{path}: malformed: corrupt compressed block ({exc})") from exc
 
-    points = np.column_stack([table[axis] for axis in XYZ]).astype(np.float64)
+    with np.errstate(invalid="ignore"):  # a signalling NaN is still a NaN
+        points = np.column_stack([table[axis] for axis in XYZ]).astype(np.float64)
     colors = None
     fields: dict[str, NDArray] = {}
     for name, count in zip(metadata.fields, metadata.count):
@@ -110,6 +127,7 @@ def _pcd_metadata(lines: list[str], path: Path) -> tuple[MetaData, dict[str, lis
                 f"{path}: bad header: expected {n_fields} {key} entries (one per field), "
                 f"got {len(header[key])}"
             )
+    _check_counts(header["COUNT"], path)
     if "VIEWPOINT" in header and len(header["VIEWPOINT"]) != 7:
         raise CloudFormatError(
             f"{path}: bad header: expected 7 VIEWPOINT values, got {len(header['VIEWPOINT'])}"
@@ -136,6 +154,18 @@ def _pcd_metadata(lines: list[str], path: Path) -> tuple[MetaData, dict[str, lis
     return metadata, header
 
 
+def _check_counts(counts: list[str], path: Path) -> None:
+    """COUNT entries are positive integers, at most MAX_VALUES_PER_POINT in all (checked before
+    the record layout, which has one named column per value, is built)."""
+    if not all(token.isdigit() and int(token) >= 1 for token in counts):
+        raise CloudFormatError(f"{path}: bad header: expected COUNT entries as positive integers, "
+                               f"got {' '.join(counts)[:80]!r}")
+    total = sum(int(token) for token in counts)
+    if total > MAX_VALUES_PER_POINT:
+        raise CloudFormatError(f"{path}: bad header: expected at most {MAX_VALUES_PER_POINT} values per "
+                               f"point (the sum of COUNT), got {total}")
+
+
 def _describe(exc: Exception) -> str:
     """One line for a header error; pypcd4's (pydantic) validation errors list each bad entry."""
     if callable(errors := getattr(exc, "errors", None)):
@@ -152,6 +182,7 @@ def _read_pcd_ascii(body: bytes, metadata: MetaData, path: Path) -> NDArray:
     if FIRST_CONTENT_LINE.search(body) is None:
         table = np.empty(0, read_dtype)
     else:
+        _check_last_row_complete(body, path)
         try:
             table = np.loadtxt(io.BytesIO(body), dtype=read_dtype, comments="#", ndmin=1)
         except ValueError as exc:
@@ -160,6 +191,17 @@ def _read_pcd_ascii(body: bytes, metadata: MetaData, path: Path) -> NDArray:
             ) from exc
     _check_count(metadata.points, len(table), path)
     return table
+
+
+def _check_last_row_complete(body: bytes, path: Path) -> None:
+    """Every ASCII row ends in a newline (PCL writes one after each), so a last data row without
+    one is a file cut mid-row, perhaps mid-number, whose row count may still look right."""
+    last = body.rstrip(b" \t").rsplit(b"\n", 1)[-1]
+    if last.strip() and not last.lstrip().startswith(b"#"):
+        raise CloudFormatError(
+            f"{path}: truncated: the last data row {last.decode('ascii', 'replace')[-40:]!r} does not end "
+            "in a newline (the file looks cut mid-row)"
+        )
 
 
 def _ascii_color_to_packed(values: NDArray[np.float64]) -> NDArray[np.uint32]:
@@ -180,6 +222,9 @@ def _check_pcd_binary_size(body: bytes, metadata: MetaData, path: Path) -> None:
             )
         return
     if metadata.points == 0:
+        if body:
+            raise CloudFormatError(f"{path}: malformed: header declares 0 points, "
+                                   f"file holds {len(body)} bytes of data")
         return
     if len(body) < 8:
         raise CloudFormatError(f"{path}: truncated: no compressed block after the header")
@@ -193,6 +238,16 @@ def _check_pcd_binary_size(body: bytes, metadata: MetaData, path: Path) -> None:
         raise CloudFormatError(
             f"{path}: truncated: compressed block declares {compressed_size} bytes, "
             f"file holds {len(body) - 8}"
+        )
+    if len(body) - 8 > compressed_size:
+        raise CloudFormatError(
+            f"{path}: malformed: {len(body) - 8 - compressed_size} bytes after the compressed block "
+            f"of {compressed_size} bytes"
+        )
+    if uncompressed_size > _LZF_MAX_EXPANSION * compressed_size + 8:
+        raise CloudFormatError(
+            f"{path}: malformed: a compressed block of {compressed_size} bytes cannot hold "
+            f"{uncompressed_size} bytes (LZF expands at most {_LZF_MAX_EXPANSION}-fold)"
         )
 
 

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from affordgrasp.errors import CloudFormatError
 
-__all__ = ["RawCloud", "XYZ", "FIRST_CONTENT_LINE", "as_colors_rgb"]
+__all__ = ["RawCloud", "XYZ", "FIRST_CONTENT_LINE", "as_colors_rgb", "check_not_text"]
 
 XYZ = ("x", "y", "z")
 """The coordinate fields, in order."""
@@ -41,8 +41,22 @@ def as_colors_rgb(values: NDArray, path: Path, what: str) -> NDArray[np.uint8]:
     :class:`~affordgrasp.errors.CloudFormatError` naming ``path`` and ``what`` was read."""
     if values.dtype == np.uint8:
         return values
-    valid = (values == np.round(values)) & (values >= 0) & (values <= 255)
+    with np.errstate(invalid="ignore"):  # NaN and inf are invalid colors, refused below
+        valid = (values == np.round(values)) & (values >= 0) & (values <= 255)
     if not np.all(valid):
         bad = values[~valid].ravel()[0]
         raise CloudFormatError(f"{path}: malformed: expected {what} as integers 0-255, got {bad}")
     return values.astype(np.uint8)
+
+
+_NUMBER_TEXT = b"0123456789.+-eE \t\r\nnaifNAIF"
+
+
+def check_not_text(body: bytes, path: Path, encoding: str) -> None:
+    """Refuse a binary payload made only of the characters of numbers in text: such a file is an
+    ASCII one labelled binary, whose bytes would decode to confident nonsense."""
+    if len(body) >= 16 and not body.translate(None, _NUMBER_TEXT):
+        raise CloudFormatError(
+            f"{path}: malformed: the {encoding} data is text (numbers and blanks); "
+            "an ASCII file labelled binary?"
+        )

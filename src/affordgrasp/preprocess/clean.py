@@ -17,12 +17,16 @@
    :class:`~affordgrasp.errors.UnitsError`.
 3. ``support_plane`` — RANSAC plane fit, vectorised: every hypothesis is drawn at once from
    ``rng`` and scored, in batches until ``ransac_confidence`` is reached, on a random subset
-   of the points. A plane is a support only if it holds at least ``min_plane_fraction`` of the
+   of the points. A plane is a candidate only if it holds at least ``min_plane_fraction`` of the
    points, is seen from the viewpoint at an angle of at least ``min_view_angle_deg``, *and* most
-   of the points off it (``min_viewpoint_side_fraction``) lie on the viewpoint's side, as an
-   object standing on a table does; a face of the object itself has the rest of the object
-   behind it. The best such plane is refined by least squares (SVD of
-   its inliers) and must pass the same test again; its inliers and everything below it go.
+   of the points off it (``min_viewpoint_side_fraction``) lie on the viewpoint's side. The best
+   candidate is refined by least squares (SVD of its inliers), must pass the same test again,
+   and is reported only with the evidence that it is a support and not a face of the object
+   (:func:`~affordgrasp.preprocess.plane.support_evidence`): nothing seen under it, something
+   standing on it, the plane showing past the object all around it, and past its top. Otherwise
+   no plane is reported and the step's detail says why (so does the fit's JSON report). A
+   plane the caller gives is used as it is; with ``remove_plane`` off none is searched for.
+   A support's inliers and everything below it go.
 4. ``outliers`` — statistical outlier removal: a point goes if its mean distance to its
    ``outlier_neighbours`` nearest neighbours exceeds the cloud's mean of that distance by more
    than ``outlier_std_ratio`` standard deviations.

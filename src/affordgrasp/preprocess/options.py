@@ -63,6 +63,74 @@ class PreprocessOptions:
         Degrees: a support plane must be seen from the viewpoint at least this steeply (angle
         between the plane and the line of sight to it); at grazing angles a few millimetres of
         noise decide which side of the plane the viewpoint is on.
+    below_distance_m
+        Metres: a point farther than this under a plane counts as lying below it. Twice
+        ``plane_distance_m``: a Kinect-class sensor's depth noise at 1-1.5 m is 2-4 mm, so a table
+        point more than 10 mm under the table is a stray return, not noise.
+    max_below_fraction
+        A support has at most this share of the points off it (counted as above) under it. A
+        camera above a table cannot see under it, so nothing but scattered stray returns lies
+        there; a face of an object has the object's other faces or its curved sides behind it
+        (several percent of the points off it, and they form surfaces). One percent leaves room
+        for a small surface seen through a gap at the table's edge.
+    surface_cell_m, surface_cell_points
+        Points under a plane, or standing on it, count only when they lie in a surface: when
+        their cube of side ``surface_cell_m`` (metres, on a grid) holds at least
+        ``surface_cell_points`` of them. A surface seen by a Kinect-class sensor at about a
+        metre (a point every 2 mm) puts tens of points in a 2 cm cube, even seen edge-on or
+        thinned to a few thousand points; stray returns (multipath, flying pixels, the outliers
+        the next step removes) are scattered, one to a cube (1 % of a view spread through its
+        box leaves about one in ten thousand cubes with three), and must neither hide under a
+        table nor widen the object's outline.
+    object_height_m
+        Metres: points farther than this above a plane stand on it (the object). Twice
+        ``plane_distance_m``, like ``below_distance_m``, so that the table's own noise does not
+        count as an object and widen its footprint.
+    min_object_points
+        A support needs at least this many points standing on it: with none, the plane is all
+        there is (a face of the object seen squarely, or a bare table). Three, as few as the
+        later steps can still be told about (``min_points`` then decides what is usable).
+    near_height_m, min_standing_fraction
+        A support has at least ``min_standing_fraction`` of the points more than
+        ``near_height_m`` (metres) above it standing on it (more than ``object_height_m``). A
+        thin layer on a table (a tray's floor, a plate, a mat: a few millimetres, spread to
+        about 7 mm by the sensor's noise) belongs to the support, hence 7.5 mm, half-way between
+        the band and ``object_height_m``; above it an object rises steeply, so that its points
+        between 7.5 and 10 mm are a 2.5 mm strip of its sides, while a plane that skims a thin
+        object's faces at a slant (a thin block lies within a few millimetres of many planes)
+        has much of the object in that slab. Six tenths: a tray whose walls are 2 cm high, seen
+        from 30-60 degrees, keeps more, a plane skimming a 2-3 cm block fewer (see
+        ``benchmarks/support_plane.py``; both lie close to it).
+    surround_sectors
+        Equal directions (sectors of 360 / n degrees) around the object's centre in the image
+        (as the viewpoint sees it), in which ``min_surround_fraction`` looks for the plane.
+    min_surround_fraction
+        A support shows past the object's outline in the image in more than this share of the
+        sectors. A table seen in a crop around the object shows past it on every side (behind
+        it too, past the part the object hides, and in front of it even under an overhang), so
+        in all sectors but those lost where the crop meets the image border or the table ends;
+        a face of a concave object (a tray's floor, a bowl's or a pan's bottom) is ringed by the
+        object's own walls and shows in none, and a face beside the rest of the object shows on
+        its side only. More than half: support on opposite sides of the object.
+    footprint_quantile
+        The object's reach in a sector is this quantile of its points' image distances from
+        its centre, so that a few stray returns above the plane do not stretch it; its top is
+        the same quantile of its heights.
+    surround_margin_m
+        Metres at the object's distance: a plane inlier shows past the object when it lies
+        farther out than the reach by at least this much (the plane's band: the outline is
+        that uncertain).
+    min_sector_points
+        A sector shows the plane beyond the object with at least this many inliers there (fewer
+        could be stray returns that happen to lie in the band).
+    min_outline_height_ratio
+        Where a support shows past the object, the object's outline (its outermost points in a
+        sector, their median height) stands, in at least one sector, at least this share of the
+        object's top (its ``footprint_quantile`` height) above it. Seen from above, a table
+        shows past the object's top outline, behind it: a box's top edge stands at its full
+        height, a sphere's at (1 + cos(elevation)) / 2 of it (0.75 at 60 degrees, two thirds at
+        70); a plane cut through a bulging face (the rim of a convex object's visible side lies
+        nearly in a plane) shows only past where the face crosses it, half the bulge or less.
     remove_outliers
         Whether to run statistical outlier removal.
     outlier_neighbours
@@ -100,6 +168,20 @@ class PreprocessOptions:
     min_plane_points: int = 30
     min_viewpoint_side_fraction: float = 0.8
     min_view_angle_deg: float = 10.0
+    below_distance_m: float = 0.01
+    max_below_fraction: float = 0.01
+    object_height_m: float = 0.01
+    min_object_points: int = 3
+    surface_cell_m: float = 0.02
+    surface_cell_points: int = 3
+    near_height_m: float = 0.0075
+    min_standing_fraction: float = 0.6
+    surround_sectors: int = 12
+    min_surround_fraction: float = 0.55
+    footprint_quantile: float = 0.95
+    surround_margin_m: float = 0.005
+    min_sector_points: int = 5
+    min_outline_height_ratio: float = 2 / 3
     remove_outliers: bool = True
     outlier_neighbours: int = 10
     outlier_std_ratio: float = 2.0
@@ -127,11 +209,17 @@ class PreprocessOptions:
         _check_range(
             "min_viewpoint_side_fraction", self.min_viewpoint_side_fraction, 0.0, 1.0, upper_open=True
         )
-        for name in ("plane_distance_m", "outlier_std_ratio", "voxel_size_rtol", "min_thickness_ratio"):
+        for name in ("max_below_fraction", "min_standing_fraction", "min_surround_fraction", "footprint_quantile",
+                     "min_outline_height_ratio"):
+            _check_range(name, getattr(self, name), 0.0, 1.0)
+        if not self.surround_margin_m >= 0:
+            raise InputError(f"expected surround_margin_m >= 0, got {self.surround_margin_m}")
+        for name in ("plane_distance_m", "outlier_std_ratio", "voxel_size_rtol", "min_thickness_ratio",
+                     "below_distance_m", "object_height_m", "surface_cell_m", "near_height_m"):
             if not getattr(self, name) > 0:
                 raise InputError(f"expected {name} > 0, got {getattr(self, name)}")
         counts = ("ransac_iterations", "ransac_score_points", "ransac_chunk_elements", "outlier_neighbours",
-                  "min_points")
+                  "min_points", "min_object_points", "surround_sectors", "min_sector_points", "surface_cell_points")
         for name in counts:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:

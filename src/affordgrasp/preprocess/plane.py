@@ -1,12 +1,34 @@
-"""The support-plane search: vectorised RANSAC over point triplets, refined by least squares.
+"""The support-plane search: vectorised RANSAC over point triplets, refined by least squares,
+then the evidence that the plane is a support and not a face of the object.
 
 Every hypothesis is drawn at once from ``rng`` and scored, in batches until
-``ransac_confidence`` is reached, on a random subset of the points. A plane is a support only
-if it holds at least ``min_plane_fraction`` of the points, is seen from the viewpoint at an
+``ransac_confidence`` is reached, on a random subset of the points. A hypothesis is a candidate
+only if it holds at least ``min_plane_fraction`` of the points, is seen from the viewpoint at an
 angle of at least ``min_view_angle_deg``, *and* most of the points off it
-(``min_viewpoint_side_fraction``) lie on the viewpoint's side, as an object standing on a table
-does; a face of the object itself has the rest of the object behind it. The best such plane is
-refined by least squares (SVD of its inliers) and must pass the same test again.
+(``min_viewpoint_side_fraction``) lie on the viewpoint's side. The best candidate is refined by
+least squares (SVD of its inliers), must pass the same test again, and is then a support only
+with all of this evidence (:func:`support_evidence`), measured on every point:
+
+- *one side*: at most ``max_below_fraction`` of the points off the plane lie more than
+  ``below_distance_m`` under it, in surfaces (``surface_cell_m``). A camera above a table
+  cannot see under it; a face of an object has the object's other faces behind it.
+- *something stands on it*: at least ``min_object_points`` points, and ``min_standing_fraction``
+  of those more than ``near_height_m`` above it, rise more than ``object_height_m`` above it,
+  in surfaces. A plane that
+  skims a thin object's faces at a slant has the rest of the object close to it.
+- *around the object*: in the image, the plane shows past the object's outline (by
+  ``surround_margin_m``) in more than ``min_surround_fraction`` of ``surround_sectors`` equal
+  directions around it. A table seen in a crop of the object extends past it on every side
+  (even behind it, past the part the object hides); a face of a concave object (the floor of a
+  tray, a pan or a bowl) is ringed by the object's own walls, and a face beside the rest of the
+  object covers one side at most.
+- *past the object's top*: where the plane shows past the object, the object's outline stands,
+  in some direction, at least ``min_outline_height_ratio`` of its height above the plane. The
+  camera sees a table behind the object's top outline; a plane through the rim of a bulging
+  face (a convex object's visible rim lies nearly in a plane) shows only past where the face
+  crosses it, low down.
+
+When the evidence is not clear, no plane is reported and the step's detail says why.
 """
 
 from __future__ import annotations
@@ -19,7 +41,7 @@ from numpy.typing import NDArray
 from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.preprocess.options import PreprocessOptions
 
-__all__ = ["find_support_plane", "ransac_draws"]
+__all__ = ["SupportEvidence", "find_support_plane", "ransac_draws", "support_evidence"]
 
 
 def find_support_plane(
@@ -69,11 +91,180 @@ def find_support_plane(
         reason = _why_no_support(refined, n, options)
         return None, f"no support plane: the best candidate, refined by least squares, fails: {reason}"
     plane = SupportPlane(normal=refined.normals[0], offset_m=float(refined.offsets[0]))
-    return plane, (
-        f"plane with {refined.inliers[0] / n:.1%} of the points within {band * 1e3:g} mm: normal "
-        f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), "
-        f"offset {plane.offset_m:.3f} m ({tried})"
-    )
+    evidence = support_evidence(points, plane, viewpoint, options)
+    found = (f"plane with {refined.inliers[0] / n:.1%} of the points within {band * 1e3:g} mm: normal "
+             f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), "
+             f"offset {plane.offset_m:.3f} m")
+    if evidence.reason is not None:
+        return None, f"no support plane: the best candidate ({found}) is not clearly a support: {evidence.reason}"
+    return plane, f"{found}; {evidence.summary} ({tried})"
+
+
+class SupportEvidence(NamedTuple):
+    """What tells a support from a face of the object, for one plane.
+
+    ``below_fraction``: share (0-1) of the points off the plane that lie under it, in
+    surfaces; ``object_points``: points standing on it, in surfaces; ``surround_fraction``:
+    share (0-1) of the directions around the object, in the image, in which the plane shows
+    past it; ``outline_height_ratio``: the highest that the object's outline stands, where the
+    plane shows past it, as a share of the object's top (a high quantile of its heights, so
+    the share may pass 1); ``reason``: why the plane is not a
+    support, or None when it is one. Measures not reached (the checks stop at the first that
+    fails) are NaN.
+    """
+
+    below_fraction: float
+    object_points: int
+    surround_fraction: float
+    outline_height_ratio: float
+    reason: str | None
+
+    @property
+    def summary(self) -> str:
+        """One line: the evidence, as the step's detail reports it."""
+        return (f"seen past the object in {self.surround_fraction:.0%} of the directions around it and past "
+                f"its outline at {self.outline_height_ratio:.0%} of its height, "
+                f"{self.below_fraction:.1%} of the points off it under it")
+
+
+def support_evidence(
+    points: NDArray[np.float64],
+    plane: SupportPlane,
+    viewpoint: NDArray[np.float64],
+    options: PreprocessOptions,
+) -> SupportEvidence:
+    """The evidence that ``plane`` (normal towards the viewpoint) supports the object in
+    ``points`` ((n, 3) metres) seen from ``viewpoint`` ((3,) metres, same frame): one side,
+    something standing on it, seen all around it.
+
+    The surround is measured as the camera sees it, on the image plane through the object's
+    centre: a table shows past the object's outline on every side, even under an overhang (the
+    front of a ball), where, seen along the normal, it would lie inside the footprint.
+    One pass over the points, O(n), plus a sort of the object's points by direction.
+    """
+    height = plane.signed_distance(points)
+    band = options.plane_distance_m
+    on_plane = np.abs(height) < band
+    above = height >= band
+    # Only points in surfaces count: scattered stray returns neither stand on a plane nor hide
+    # under it.
+    standing = _in_surfaces(points, height > options.object_height_m, options)
+    below = _in_surfaces(points, height <= -options.below_distance_m, options)
+    n_above, n_below = int(np.count_nonzero(above)), int(np.count_nonzero(below))
+    n_rising = int(np.count_nonzero(height > options.near_height_m))
+    below_fraction = n_below / max(n_above + n_below, 1)
+    n_standing = int(np.count_nonzero(standing))
+    sectors = options.surround_sectors
+
+    def verdict(surround: float, reason: str | None, occluding: float = np.nan) -> SupportEvidence:
+        return SupportEvidence(float(below_fraction), n_standing, surround, occluding, reason)
+
+    if below_fraction > options.max_below_fraction:
+        return verdict(np.nan, (
+            f"{below_fraction:.1%} of the points off it lie more than {options.below_distance_m * 1e3:g} mm "
+            f"under it (> {options.max_below_fraction:.0%}; a camera cannot see under a table, so it is "
+            f"likely a face of the object)"))
+    if n_standing < options.min_object_points or n_standing < options.min_standing_fraction * n_rising:
+        return verdict(np.nan, (
+            f"nothing clearly stands on it ({n_standing} of the {n_rising} points more than "
+            f"{options.near_height_m * 1e3:g} mm above it rise more than {options.object_height_m * 1e3:g} mm; "
+            f"a plane skimming the object's faces has the rest of the object close to it)"))
+    # The image plane through the object's centre: directions from the viewpoint, divided by
+    # their depth along the central line of sight (a pinhole image up to scale). Only the
+    # object's points and the plane's are projected.
+    rays_object, rays_plane = points[standing] - viewpoint, points[on_plane] - viewpoint
+    axis = rays_object.mean(axis=0)
+    axis /= np.linalg.norm(axis)
+    across = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    basis = np.column_stack([across, np.cross(axis, across)])
+    image_object, depth_object = _image(rays_object, axis, basis)
+    image_plane, _ = _image(rays_plane, axis, basis)
+    centre = np.median(image_object, axis=0)
+    radius_object, sector_object = _polar(image_object - centre, sectors)
+    radius_plane, sector_plane = _polar(image_plane - centre, sectors)
+    # The object's reach per direction: a high quantile of its points' image radii, so that a
+    # few stray returns above the plane do not stretch it; the margin, a length at the object.
+    reach = _grouped_quantile(radius_object, sector_object, sectors, options.footprint_quantile)
+    margin = options.surround_margin_m / float(np.median(depth_object))
+    beyond = radius_plane > reach[sector_plane] + margin
+    counts = np.bincount(sector_plane[beyond], minlength=sectors)
+    shown = counts >= options.min_sector_points
+    surround = float(np.count_nonzero(shown) / sectors)
+    # How high the object's outline stands where the plane shows past it, against the object's
+    # top: the outermost points of each sector (beyond its reach quantile).
+    lift = height[standing][np.flatnonzero(rays_object @ axis > 0)]
+    outer = radius_object >= reach[sector_object]
+    outline = _grouped_quantile(lift[outer], sector_object[outer], sectors, 0.5)
+    top = float(np.quantile(lift, options.footprint_quantile))
+    occluding = float(outline[shown].max(initial=0.0) / top)
+    if surround < options.min_surround_fraction:
+        return verdict(surround, (
+            f"it shows beyond the object in {surround:.0%} of the directions around it "
+            f"(< {options.min_surround_fraction:.0%}; a table shows all around the object, a face of "
+            f"the object lies within or beside it)"), occluding)
+    if not occluding >= options.min_outline_height_ratio:
+        return verdict(surround, (
+            f"where it shows past the object, the object's outline stands at most {occluding:.0%} of its "
+            f"height above it (< {options.min_outline_height_ratio:.0%}; a table shows past the object's "
+            f"top, a plane cut through a bulging face only past where the face crosses it)"), occluding)
+    return verdict(surround, None, occluding)
+
+
+def _image(
+    rays: NDArray[np.float64], axis: NDArray[np.float64], basis: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(k, 2) image coordinates (tangents of the angle off ``axis``, along the two ``basis``
+    columns) and (k,) depths along ``axis`` of the rays in front of the viewpoint."""
+    depth = rays @ axis
+    ahead = depth > 0
+    return (rays[ahead] @ basis) / depth[ahead, None], depth[ahead]
+
+
+def _polar(offsets: NDArray[np.float64], sectors: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """(k,) radii and (k,) sector indices (0 .. sectors - 1) of (k, 2) image offsets."""
+    angle = np.arctan2(offsets[:, 1], offsets[:, 0])
+    sector = np.minimum((angle + np.pi) * (sectors / (2 * np.pi)), sectors - 1).astype(np.int64)
+    return np.hypot(offsets[:, 0], offsets[:, 1]), sector
+
+
+def _in_surfaces(points: NDArray[np.float64], mask: NDArray[np.bool_], options: PreprocessOptions) -> NDArray[np.bool_]:
+    """``mask`` (over the rows of ``points``) without the points whose cube of side
+    ``surface_cell_m`` holds fewer than ``surface_cell_points`` of the masked points."""
+    rows = np.flatnonzero(mask)
+    kept = np.zeros_like(mask)
+    kept[rows[_cell_counts(points[rows], options.surface_cell_m) >= options.surface_cell_points]] = True
+    return kept
+
+
+def _cell_counts(points: NDArray[np.float64], cell_m: float) -> NDArray[np.int64]:
+    """(n,) for each of ``points`` ((n, 3) metres), how many of them share its cube of side
+    ``cell_m`` on a grid."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    cells = np.floor(points / cell_m).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    return counts[inverse]
+
+
+def _grouped_quantile(
+    values: NDArray[np.float64], groups: NDArray[np.int64], n_groups: int, quantile: float
+) -> NDArray[np.float64]:
+    """(n_groups,) the ``quantile`` of ``values`` (>= 0) within each group (lower order
+    statistic); 0 for an empty group."""
+    # One sort of a single key (group, then value): a two-key lexsort was the check's largest cost.
+    span = float(values.max(initial=0.0)) + 1.0
+    order = np.argsort(groups * span + values)
+    counts = np.bincount(groups, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    picks = starts + np.floor(quantile * np.maximum(counts - 1, 0)).astype(np.int64)
+    out = np.zeros(n_groups)
+    present = counts > 0
+    out[present] = values[order][picks[present]]
+    return out
 
 
 # Plane hypotheses scored between two checks of the RANSAC stopping bound.

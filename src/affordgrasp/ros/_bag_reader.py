@@ -7,6 +7,7 @@ import bisect
 import contextlib
 import logging
 import os
+import sqlite3
 import struct
 from collections.abc import Iterator, Mapping
 from contextlib import ExitStack
@@ -24,6 +25,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_typestore
 
 from affordgrasp.errors import CloudFormatError, InputError
+from affordgrasp.ros._bag_check import check_bag1, check_mcap
 
 __all__ = ["BagObservation", "BagReadResult", "IMAGE_ENCODINGS", "SkippedMessage", "describe_error", "read_bag"]
 
@@ -45,9 +47,14 @@ _COORDINATE_TYPES = (7, 8)
 _COLOR_FIELDS = ("rgb", "rgba")
 _COLOR_TYPES = (6, 7)
 _NS_PER_S = 1_000_000_000
+try:  # the SQLite binding of rosbags' ROS 2 reader (the standard sqlite3 module in older releases)
+    from apsw import Error as _SQLiteError
+except ImportError:
+    _SQLiteError = sqlite3.Error
 # What rosbags raises on a damaged bag or message.
-_READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, OSError, ValueError,
-                KeyError, IndexError, struct.error, EOFError)
+_READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, _SQLiteError, sqlite3.Error,
+                OSError, ValueError, KeyError, IndexError, struct.error, EOFError, OverflowError,
+                AssertionError)  # rosbags asserts on damaged bags
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,6 +226,11 @@ class _ImageCursor:
 @contextlib.contextmanager
 def _open(path: Path) -> Iterator[AnyReader]:
     """The bag open for reading, or CloudFormatError naming it."""
+    if path.suffix == ".bag" and path.is_file():  # what AnyReader reads as ROS 1
+        check_bag1(path)
+    for storage in [path] if path.is_file() else sorted(path.glob("*.mcap")) if path.is_dir() else []:
+        if storage.suffix == ".mcap":
+            check_mcap(storage)
     default = get_typestore(Stores.ROS2_HUMBLE)  # for ROS 2 storage files without type definitions
     try:
         reader = AnyReader([path], default_typestore=default)
@@ -261,12 +273,31 @@ def _messages(reader: AnyReader, connections: list[Any], path: Path) -> Iterator
         yield item
 
 
+# The fields read of each message type; a bag's own (damaged) type definition may lack some.
+_MESSAGE_FIELDS = MappingProxyType({
+    _CLOUD_TYPE: ("height", "width", "fields", "is_bigendian", "point_step", "row_step", "data"),
+    _IMAGE_TYPE: ("height", "width", "encoding", "step", "data"),
+})
+_POINT_FIELD_FIELDS = ("name", "offset", "datatype", "count")
+
+
 def _deserialize(reader: AnyReader, raw: bytes, msgtype: str) -> Any:
     try:
-        return reader.deserialize(raw, msgtype)
+        message = reader.deserialize(raw, msgtype)
     except _READ_ERRORS as exc:
         raise _Undecodable(f"expected a serialised {msgtype}, got {len(raw)} bytes that are not one "
                            f"({describe_error(exc)})") from None
+    header = getattr(message, "header", None)
+    stamp = getattr(header, "stamp", None)
+    missing = [name for name in _MESSAGE_FIELDS.get(msgtype, ()) if not hasattr(message, name)]
+    missing += [f"header.{name}" for name in ("stamp", "frame_id") if not hasattr(header, name)]
+    missing += [f"header.stamp.{name}" for name in ("sec", "nanosec") if stamp is not None and not hasattr(stamp, name)]
+    for field in getattr(message, "fields", ()) if msgtype == _CLOUD_TYPE else ():
+        missing += [f"fields[].{name}" for name in _POINT_FIELD_FIELDS if not hasattr(field, name)]
+    if missing:
+        raise _Undecodable(f"expected a {msgtype} with the standard fields, got one without "
+                           f"{', '.join(sorted(set(missing)))}")
+    return message
 
 
 def _stamp_ns(stamp: Any) -> int:
@@ -321,7 +352,8 @@ def _cloud_arrays(message: Any) -> tuple[NDArray[np.float64], NDArray[np.uint8] 
                            f"got {data.size}: truncated")
     layout = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step})
     records = np.ndarray(shape=(height, width), dtype=layout, buffer=data, strides=(row_step, point_step)).reshape(-1)
-    points = np.column_stack([records[axis].astype(np.float64) for axis in "xyz"])
+    with np.errstate(invalid="ignore"):  # a signalling NaN warns when widened; it is dropped below anyway
+        points = np.column_stack([records[axis].astype(np.float64) for axis in "xyz"])
     finite = np.isfinite(points).all(axis=1)
     colors = None
     if color is not None:

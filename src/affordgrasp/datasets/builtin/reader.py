@@ -315,17 +315,21 @@ def _parse_index(root: Path) -> tuple[Mapping[str, Any], dict[str, BuiltinObject
     return MappingProxyType(build), objects, views
 
 
-def load_builtin(root: str | Path = DEFAULT_DIR) -> BuiltinDataset:
+def load_builtin(root: str | Path = DEFAULT_DIR, *, allow_missing: bool = False) -> BuiltinDataset:
     """Read a complete built-in data set (its index; files are read by the view's ``load_*``).
+
+    With ``allow_missing``, views whose files are missing are kept (each fails when its files
+    are read), for work that reports bad views one by one.
 
     Raises
     ------
     DatasetError
-        No index (never built, or an interrupted build), a malformed index, or files missing.
+        No index (never built, or an interrupted build), a malformed index, or files missing
+        (unless ``allow_missing``).
     """
     root = Path(root)
     build, objects, views = _parse_index(root)
-    missing = [path for view in views for path in view.files() if not path.is_file()]
+    missing = [] if allow_missing else [path for view in views for path in view.files() if not path.is_file()]
     if missing:
         raise DatasetError(f"{root}: expected every file listed in {_INDEX}, got {len(missing)} missing "
                            f"(e.g. {missing[0]})")
