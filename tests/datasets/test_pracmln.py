@@ -4,6 +4,8 @@ import logging
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from affordgrasp.datasets.pracmln import inspect_pracmln, observations_from_evidence, parse_evidence, read_evidence
 from affordgrasp.errors import DatasetError, UnknownLabelError
@@ -171,3 +173,21 @@ def test_unknown_values_in_evidence_are_named():
     database = parse_evidence("hasShape(x,box)\nhasAffordance(x,to_fly)\n")
     with pytest.raises(UnknownLabelError, match="'to_fly'"):
         observations_from_evidence(SCHEMA, database.records)
+
+
+_EVIDENCE_PIECES = st.sampled_from([
+    "hasShape(x,box)", "isA(x,stationery)", "graspRegion(x,3-2)", "graspRegion(x,-1)", "!hasShape(x,box)", "0.5 ",
+    "1.5 ", "---", "\n", "\r\n", " ", "//", "/*", "*/", "shape = {box, ball}", "(", ")", ",", "?", "x", "#include",
+    "\x00", "é", "{", "}",
+])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_EVIDENCE_PIECES, max_size=40).map("".join))
+def test_any_text_gives_records_and_named_problems(text: str) -> None:
+    database = parse_evidence(text, source="fuzz.db")
+    for problem in database.skipped:
+        assert problem.path == "fuzz.db" and problem.reason.startswith("line ")
+    for record in database.records:
+        assert all(0.0 <= t <= 1.0 for t in record.truth.values())
+        assert all(record.truth[(p, v)] > 0.0 for p, values in record.facts.items() for v in values)

@@ -35,3 +35,12 @@ def test_labels_become_one_hot_and_contexts_share_mass():
     assert "texture" not in obs.posteriors
     with pytest.raises(UnknownLabelError, match="'sphere'"):
         observation_from_labels(SCHEMA, {"shape": "sphere"})
+
+
+def test_probabilities_near_the_float_limit_are_refused_without_a_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputError, match="summing to 1"):
+            AttributePosterior("shape", ("box", "round"), np.array([1e308, 1e308]), "head")

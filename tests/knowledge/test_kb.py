@@ -27,7 +27,7 @@ TOY_DATA = [_toy("round", "food", ("to_eat",)), _toy("round", "food", ("to_eat",
 
 
 def test_bayes_tables_are_smoothed_soft_counts():
-    kb = KnowledgeBase(TOY, smoothing=1.0).fit(TOY_DATA)
+    kb = KnowledgeBase(TOY, smoothing=1.0, class_prior="training").fit(TOY_DATA)
     # P(to_eat) = (3 + 1) / (4 + 2); P(shape=round | to_eat) = (2 + 1) / (3 + 2)
     assert kb.prior_[0] == pytest.approx(4 / 6)
     assert kb.likelihood_pos_["shape"][0, 1] == pytest.approx(3 / 5)
@@ -40,6 +40,24 @@ def test_bayes_tables_are_smoothed_soft_counts():
     pos = (4 / 6) * (3 / 5) * ((3 + 1) / (3 + 2))
     neg = (2 / 6) * (1 / 3) * (1 / 3)
     assert p_eat == pytest.approx(pos / (pos + neg))
+
+
+def test_a_balanced_prior_gives_every_affordance_the_mean_share():
+    training = KnowledgeBase(TOY, smoothing=1.0, class_prior="training").fit(TOY_DATA)
+    balanced = KnowledgeBase(TOY, smoothing=1.0).fit(TOY_DATA)
+    assert balanced.class_prior == "balanced"
+    np.testing.assert_allclose(balanced.prior_, training.prior_)  # what is learnt is the same
+    obs = observation_from_labels(TOY, {"shape": "round", "category": "food"})
+    (log_odds_t, terms_t), (log_odds_b, terms_b) = training.bayes_log_odds(obs), balanced.bayes_log_odds(obs)
+    mean = training.prior_.mean()
+    shift = np.log(training.prior_) - np.log1p(-training.prior_) - (np.log(mean) - np.log1p(-mean))
+    np.testing.assert_allclose(log_odds_t - log_odds_b, shift)
+    assert terms_t.keys() == terms_b.keys()
+    # to_eat is the more frequent here: a balanced prior lowers it and raises to_hand_over.
+    p_t, p_b = dict(training.predict(obs).affordances), dict(balanced.predict(obs).affordances)
+    assert p_b["to_eat"] < p_t["to_eat"] and p_b["to_hand_over"] > p_t["to_hand_over"]
+    with pytest.raises(InputError, match="class_prior"):
+        KnowledgeBase(TOY, class_prior="uniform")
 
 
 def test_several_affordances_hold_at_once():
@@ -84,7 +102,7 @@ def test_bayes_stays_calibrated_with_missing_evidence(drop):
 
 def test_missing_attribute_is_marginalised_exactly():
     """P(z | others) must equal sum over e of P(z | others, e) P(e | others) under the model."""
-    kb = KnowledgeBase(SCHEMA).fit(_generative(np.random.default_rng(1), 500))
+    kb = KnowledgeBase(SCHEMA, class_prior="training").fit(_generative(np.random.default_rng(1), 500))
     given = observation_from_labels(SCHEMA, {"shape": "box", "category": "food"})
     p_missing = kb.predict_proba([given])[0]
     texture = SCHEMA.attribute("texture")

@@ -20,15 +20,24 @@ rejected line drops the database (``---`` block) it is in; the rest of the file 
 
 Each database yields one :class:`EvidenceRecord` per entity (first argument), in order
 of first appearance; :func:`observations_from_evidence` turns records into the knowledge
-base's labelled observations.
+base's labelled observations. Any predicate over an entity and a value is read: the schema
+(:meth:`~affordgrasp.knowledge.schema.Schema.from_evidence`) says what it means. Line endings
+may be LF or CRLF.
+
+Bounded resources: files larger than :data:`MAX_EVIDENCE_BYTES` together are refused before
+they are read, and more than :data:`MAX_EVIDENCE_RECORDS` records (counted by their ``---``
+separators before parsing, and as entities are found) are refused too. A record of the RA-L
+2019 release's form takes about 3.5 KB parsed (100,000 of them: 330 MB above the interpreter's
+own), so the defaults keep a read under about 0.5 GB; a million-record file is refused up front.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import re
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -36,20 +45,26 @@ from types import MappingProxyType
 import numpy as np
 
 from affordgrasp.datasets._inspect import InspectReport, Skipped
+from affordgrasp._checks import check_count
 from affordgrasp.errors import DatasetError, UnknownLabelError
 from affordgrasp.knowledge.evidence import AttributePosterior, LabelledObservation, Observation
 from affordgrasp.knowledge.schema import Attribute, Schema
 
-__all__ = ["EvidenceDatabase", "EvidenceRecord", "inspect_pracmln", "observations_from_evidence", "parse_evidence",
-           "read_evidence"]
+__all__ = ["MAX_EVIDENCE_BYTES", "MAX_EVIDENCE_RECORDS", "EvidenceDatabase", "EvidenceRecord", "inspect_pracmln",
+           "observations_from_evidence", "parse_evidence", "read_evidence", "source_digest", "unlabelled_records"]
 
 logger = logging.getLogger(__name__)
 
 _SEPARATOR = "---"
+#: Largest evidence file read, bytes (the RA-L 2019 release is 111 KB for 703 records).
+MAX_EVIDENCE_BYTES = 64 * 2**20
+#: Most records read from one call (see the module docstring for the memory this takes).
+MAX_EVIDENCE_RECORDS = 100_000
 _NAME = r"[A-Za-z0-9_'\-]+"
 _ATOM_RE = re.compile(rf"(!?)({_NAME})\((.*)\)")
 _DOMAIN_RE = re.compile(rf"({_NAME})\s*=\s*\{{(.*)\}}")
 _CONSTANT_RE = re.compile(_NAME)
+_PLAIN_ATOM_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_'\-]*)\(([A-Za-z0-9_'\-]+),([A-Za-z0-9_'\-]+)\)")
 _ARITY = 2
 # Block comments first, so a "//" inside one does not end it early.
 _COMMENT_RE = re.compile(r"/\*.*?\*/|//[^\n]*", re.DOTALL)
@@ -123,6 +138,9 @@ def _parse_atom(text: str) -> tuple[bool, str, tuple[str, ...]]:
 
 def _parse_line(line: str) -> tuple:
     """("atom", predicate, entity, value, truth) or ("domain", name, constants)."""
+    plain = _PLAIN_ATOM_RE.fullmatch(line)
+    if plain is not None:  # most lines: a true atom without blanks, read in one match
+        return ("atom", plain.group(1), plain.group(2), plain.group(3), 1.0)
     if line.startswith("#include"):
         raise _LineError("expected evidence, got #include (not supported here)")
     if line.startswith("?"):
@@ -149,8 +167,23 @@ def _parse_line(line: str) -> tuple:
     return ("atom", predicate, entity, value, truth if positive else 1.0 - truth)
 
 
-def parse_evidence(text: str, *, source: str = "<text>") -> EvidenceDatabase:
-    """Parse the text of one ``.db`` file (see the module docstring for the syntax)."""
+def _check_record_count(count: int, max_records: int, source: str) -> None:
+    if count > max_records:
+        raise DatasetError(f"{source}: expected at most {max_records} evidence records, got {count} or more "
+                           "(split the file, or raise max_records knowing each takes about 3.5 KB)")
+
+
+def parse_evidence(text: str, *, source: str = "<text>", max_records: int = MAX_EVIDENCE_RECORDS) -> EvidenceDatabase:
+    """Parse the text of one ``.db`` file (see the module docstring for the syntax).
+
+    Raises
+    ------
+    DatasetError
+        More than ``max_records`` records (refused from the count of ``---`` separators
+        before parsing, and while parsing for databases of several entities).
+    """
+    check_count(max_records, "max_records")
+    _check_record_count(text.count(f"\n{_SEPARATOR}"), max_records, source)
     skipped: list[Skipped] = []
     clean, unclosed = _strip_comments(text)
     if unclosed is not None:
@@ -171,6 +204,7 @@ def parse_evidence(text: str, *, source: str = "<text>") -> EvidenceDatabase:
                     merged.extend(v for v in rest[1] if v not in merged)
             atoms = [p for _, p in block if p[0] == "atom"]
             records.extend(_records(atoms, source, block_index))
+            _check_record_count(len(records), max_records, source)
         if block or bad_block:
             block_index += 1
         block, bad_block = [], False
@@ -217,14 +251,33 @@ def _records(atoms: list[tuple], source: str, database: int) -> list[EvidenceRec
             for entity in truths]
 
 
-def read_evidence(path: Path) -> EvidenceDatabase:
+def source_digest(paths: Iterable[Path]) -> str:
+    """SHA-256 (hex) of the files' bytes, in order (one file: the usual ``sha256sum``)."""
+    digest = hashlib.sha256()
+    paths = list(paths)
+    for path in paths:
+        data = Path(path).read_bytes()
+        if len(paths) == 1:
+            return hashlib.sha256(data).hexdigest()
+        digest.update(hashlib.sha256(data).digest())
+    return digest.hexdigest()
+
+
+def read_evidence(path: Path, *, max_bytes: int = MAX_EVIDENCE_BYTES,
+                  max_records: int = MAX_EVIDENCE_RECORDS) -> EvidenceDatabase:
     """Read a ``.db`` file, or every ``*.db`` file under a directory (sorted by path).
+
+    Any file name is read when ``path`` names a file (the RA-L 2019 release calls its evidence
+    ``data.txt``).
 
     Raises
     ------
     DatasetError
-        ``path`` is missing, or is a directory without ``.db`` files.
+        ``path`` is missing, or is a directory without ``.db`` files; the files hold more than
+        ``max_bytes`` bytes or ``max_records`` records (refused before parsing).
     """
+    check_count(max_bytes, "max_bytes")
+    check_count(max_records, "max_records")
     path = Path(path)
     if path.is_dir():
         files = sorted(p for p in path.rglob("*.db") if p.is_file())
@@ -235,6 +288,10 @@ def read_evidence(path: Path) -> EvidenceDatabase:
     else:
         raise DatasetError(f"{path}: expected a pracmln .db file or a directory of them, "
                            "got nothing (no such path)")
+    total = sum(f.stat().st_size for f in files)
+    if total > max_bytes:
+        raise DatasetError(f"{path}: expected at most {max_bytes} bytes of evidence, got {total} "
+                           "(split the file, or raise max_bytes)")
     records: list[EvidenceRecord] = []
     domains: dict[str, list[str]] = {}
     skipped: list[Skipped] = []
@@ -244,7 +301,8 @@ def read_evidence(path: Path) -> EvidenceDatabase:
         except (OSError, UnicodeDecodeError) as exc:
             skipped.append(Skipped(str(file), f"expected a UTF-8 text file, got {exc}"))
             continue
-        parsed = parse_evidence(text, source=str(file))
+        _check_record_count(len(records) + 1, max_records, str(file))
+        parsed = parse_evidence(text, source=str(file), max_records=max_records - len(records))
         records.extend(parsed.records)
         skipped.extend(parsed.skipped)
         for name, values in parsed.domains.items():
@@ -277,9 +335,17 @@ def inspect_pracmln(path: Path, *, verify: bool = False) -> InspectReport:
     return InspectReport("pracmln", counts, dict(sorted(labels.items())), database.skipped)
 
 
-def _posterior_from_truths(attribute: Attribute, truths: Mapping[str, float], where: str) -> AttributePosterior | None:
+def _posterior_from_truths(attribute: Attribute, truths: Mapping[str, float], where: str,
+                           index: Mapping[str, int]) -> AttributePosterior | None:
     """Soft evidence -> distribution: the given truths, with what is left of 1 shared among the
-    entities not mentioned (explicitly false ones get 0)."""
+    entities not mentioned (explicitly false ones get 0). ``index``: entity -> position."""
+    if all(t == 1.0 for t in truths.values()):
+        # Hard facts (the usual case): equal mass on the stated values, built without the checks
+        # a posterior from elsewhere needs.
+        p = np.zeros(len(attribute.entities))
+        p[[index[e] for e in truths]] = 1.0 / len(truths)
+        return AttributePosterior.trusted(attribute.name, attribute.entities, p, "evidence",
+                                          f"{where}: " + ", ".join(f"{e}=1" for e in truths))
     p = np.array([truths.get(e, np.nan) for e in attribute.entities])
     given = ~np.isnan(p)
     total = float(np.nansum(p))
@@ -298,11 +364,14 @@ def observations_from_evidence(schema: Schema, records: Iterable[EvidenceRecord]
     """One labelled observation per evidence record, in order.
 
     Attributes a record does not mention are missing; a value outside the schema raises
-    :class:`UnknownLabelError` naming it; predicates the schema does not know (a grasp region,
-    say) are ignored with one warning listing them.
+    :class:`UnknownLabelError` naming it; the schema's region predicate gives the record's grasp
+    regions (``LabelledObservation.regions``); predicates the schema does not know are ignored
+    with one warning listing them.
     """
     ignored: set[str] = set()
     out = []
+    region = schema.region
+    indexes: dict[str, dict[str, int]] = {}
     for record in records:
         where = f"{record.source} database {record.database} entity {record.entity!r}"
         by_predicate: dict[str, dict[str, float]] = {}
@@ -310,13 +379,16 @@ def observations_from_evidence(schema: Schema, records: Iterable[EvidenceRecord]
             by_predicate.setdefault(predicate, {})[value] = truth
         posteriors = {}
         affordances: dict[str, float] = {}
+        regions: dict[str, float] = {}
         for predicate, truths in by_predicate.items():
-            if predicate == schema.affordance_predicate:
-                unknown = sorted(set(truths) - set(schema.affordances))
+            if predicate == schema.affordance_predicate or (region is not None and predicate == region.predicate):
+                allowed = schema.affordances if predicate == schema.affordance_predicate else region.entities
+                kind = "affordances" if predicate == schema.affordance_predicate else "grasp regions"
+                unknown = sorted(set(truths) - set(allowed))
                 if unknown:
-                    raise UnknownLabelError(f"{where}: expected affordances in {', '.join(schema.affordances)}, "
+                    raise UnknownLabelError(f"{where}: expected {kind} in {', '.join(allowed)}, "
                                             f"got unknown {', '.join(map(repr, unknown))}")
-                affordances.update(truths)
+                (affordances if predicate == schema.affordance_predicate else regions).update(truths)
                 continue
             attribute = schema.attribute_of_predicate(predicate)
             if attribute is None:
@@ -326,10 +398,19 @@ def observations_from_evidence(schema: Schema, records: Iterable[EvidenceRecord]
             if unknown:
                 raise UnknownLabelError(f"{where}: expected {attribute.name} in {', '.join(attribute.entities)}, "
                                         f"got unknown {', '.join(map(repr, unknown))}")
-            posterior = _posterior_from_truths(attribute, truths, where)
+            if attribute.name not in indexes:
+                indexes[attribute.name] = {e: i for i, e in enumerate(attribute.entities)}
+            posterior = _posterior_from_truths(attribute, truths, where, indexes[attribute.name])
             if posterior is not None:
                 posteriors[attribute.name] = posterior
-        out.append(LabelledObservation(Observation(posteriors, record.entity), affordances))
+        out.append(LabelledObservation(Observation(posteriors, record.entity), affordances, regions))
     if ignored:
         logger.warning("ignored predicates the schema %r does not know: %s", schema.name, ", ".join(sorted(ignored)))
     return out
+
+
+def unlabelled_records(schema: Schema, records: Sequence[EvidenceRecord]) -> list[str]:
+    """Where each record that states no affordance (none with a truth above 0) is, in order:
+    ``"FILE database N entity 'x'"``. Such records cannot be learnt from."""
+    return [f"{r.source} database {r.database} entity {r.entity!r}" for r in records
+            if not r.facts.get(schema.affordance_predicate)]

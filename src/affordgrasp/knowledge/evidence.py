@@ -53,11 +53,27 @@ class AttributePosterior:
         p = np.array(self.probabilities, dtype=np.float64)
         if p.shape != (len(self.entities),):
             raise InputError(f"expected {len(self.entities)} probabilities for {self.attribute}, got shape {p.shape}")
-        if not np.all(np.isfinite(p)) or np.any(p < 0.0) or abs(p.sum() - 1.0) > _SUM_TOLERANCE:
+        # Values near the float limit overflow when summed or rounded: they are refused, not warned of.
+        with np.errstate(over="ignore", invalid="ignore"):
+            bad = not np.all(np.isfinite(p)) or np.any(p < 0.0) or not abs(p.sum() - 1.0) <= _SUM_TOLERANCE
+            shown = np.round(p, 6).tolist() if bad else None
+        if bad:
             raise InputError(f"expected finite non-negative {self.attribute} probabilities summing to 1, "
-                             f"got {np.round(p, 6).tolist()}")
+                             f"got {shown}")
         p.setflags(write=False)
         object.__setattr__(self, "probabilities", p)
+
+    @classmethod
+    def trusted(cls, attribute: str, entities: tuple[str, ...], probabilities: NDArray[np.float64], source: str,
+                reason: str = "") -> AttributePosterior:
+        """A posterior the library built itself (a float64 vector of the right length, known to
+        be a distribution), without the checks of the constructor; the array is taken, not copied."""
+        posterior = object.__new__(cls)
+        probabilities.setflags(write=False)
+        for name, value in (("attribute", attribute), ("entities", entities), ("probabilities", probabilities),
+                            ("source", source), ("reason", reason)):
+            object.__setattr__(posterior, name, value)
+        return posterior
 
     @classmethod
     def one_hot(cls, attribute: Attribute, values: Sequence[str], *, source: str = "evidence",
@@ -113,16 +129,20 @@ class Observation:
 
 @dataclass(frozen=True)
 class LabelledObservation:
-    """An observation with the affordances that hold for it (soft labels in [0, 1])."""
+    """An observation with the affordances that hold for it and the grasp regions it is held
+    by (soft labels in [0, 1]; ``regions`` empty when the data names none)."""
 
     observation: Observation
     affordances: Mapping[str, float] = field(default_factory=dict)
+    regions: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        bad = {k: v for k, v in self.affordances.items() if not 0.0 <= float(v) <= 1.0}
-        if bad:
-            raise InputError(f"expected affordance truths in [0, 1], got {bad}")
-        object.__setattr__(self, "affordances", MappingProxyType({k: float(v) for k, v in self.affordances.items()}))
+        for kind in ("affordances", "regions"):
+            values = getattr(self, kind)
+            bad = {k: v for k, v in values.items() if not 0.0 <= float(v) <= 1.0}
+            if bad:
+                raise InputError(f"expected {kind[:-1]} truths in [0, 1], got {bad}")
+            object.__setattr__(self, kind, MappingProxyType({k: float(v) for k, v in values.items()}))
 
 
 def observation_from_labels(schema: Schema, labels: Mapping[str, str | Sequence[str]], *,

@@ -31,6 +31,10 @@ affordances:
 
 Training labels follow pracmln's closed world: an affordance a record does not state is false.
 
+With a schema that has grasp regions (``Schema.region``), the knowledge base also learns
+P(region | attributes, affordance) (:mod:`affordgrasp.knowledge.regions`), and every prediction
+ranks the regions for its best affordance.
+
 What a prediction holds, and when it says "unsure", is in :mod:`affordgrasp.knowledge.prediction`.
 """
 
@@ -52,14 +56,44 @@ from affordgrasp.knowledge.prediction import (
     Prediction,
     UncertaintyOptions,
     Vote,
-    margin_and_entropy,
 )
+from affordgrasp.knowledge.regions import RegionModel
 from affordgrasp.knowledge.schema import Schema
 
-__all__ = ["KnowledgeBase", "REASONERS"]
+__all__ = ["CLASS_PRIORS", "KnowledgeBase", "REASONERS"]
 
 Reasoner = Literal["bayes", "tree"]
 REASONERS: tuple[str, ...] = ("bayes", "tree")
+CLASS_PRIORS: tuple[str, ...] = ("balanced", "training")
+
+
+def _blocks(schema: Schema, observations: Sequence[Observation]
+            ) -> dict[str, tuple[NDArray[np.bool_], NDArray[np.float64]]]:
+    """Per attribute: which observations have a posterior (n,) and the posteriors (n, n_entities),
+    zero rows where missing."""
+    out = {}
+    for attribute in schema.attributes:
+        found = [o.posteriors.get(attribute.name) for o in observations]
+        mask = np.array([f is not None for f in found], dtype=bool)
+        q = np.zeros((len(observations), len(attribute.entities)))
+        if mask.any():
+            q[mask] = np.array([f.probabilities for f in found if f is not None])
+        out[attribute.name] = (mask, q)
+    return out
+
+
+def _margins_and_entropies(probabilities: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`~affordgrasp.knowledge.prediction.margin_and_entropy` for each row of (n, m)."""
+    n, m = probabilities.shape
+    p = -np.sort(-probabilities, axis=1)
+    margin = p[:, 0] - (p[:, 1] if m > 1 else 0.0)
+    if m < 2:
+        return margin, np.zeros(n)
+    total = p.sum(axis=1, keepdims=True)
+    q = np.where(total > 0.0, p / np.where(total > 0.0, total, 1.0), 1.0 / m)
+    logs = np.log(np.where(q > 0.0, q, 1.0))
+    entropy = -(q * logs).sum(axis=1) / math.log(m)
+    return np.clip(margin, 0.0, 1.0), np.clip(entropy, 0.0, 1.0)
 
 
 def _soft_counts(rows: NDArray[np.float64], weights: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -83,11 +117,20 @@ class KnowledgeBase:
         Seed of the decision tree's tie-breaking.
     uncertainty : UncertaintyOptions
         When a prediction says it is unsure.
+    class_prior : "balanced" or "training"
+        The prior odds the bayes reasoner starts from. ``"training"``: each affordance's share of
+        the training observations. ``"balanced"``: the same prior for every affordance (the mean
+        of those shares, so probabilities keep their overall level): how often a catalogue holds
+        each kind of object says nothing about the next object a robot meets, and the learnt
+        shares would otherwise outvote the evidence for every rare affordance.
     """
 
     def __init__(self, schema: Schema, *, smoothing: float = 1.0, threshold: float = 0.5,
                  tree_min_samples_leaf: int = 2, random_state: int = 0,
-                 uncertainty: UncertaintyOptions = UncertaintyOptions()) -> None:
+                 uncertainty: UncertaintyOptions = UncertaintyOptions(),
+                 class_prior: Literal["balanced", "training"] = "balanced") -> None:
+        if class_prior not in CLASS_PRIORS:
+            raise InputError(f"expected class_prior in {', '.join(CLASS_PRIORS)}, got {class_prior!r}")
         if not 0.0 < threshold <= 1.0:
             raise InputError(f"expected threshold in (0, 1], got {threshold!r}")
         check_count(tree_min_samples_leaf, "tree_min_samples_leaf")
@@ -99,6 +142,7 @@ class KnowledgeBase:
         self.threshold = threshold
         self.tree_min_samples_leaf = tree_min_samples_leaf
         self.random_state = random_state
+        self.class_prior = class_prior
 
     # -- learning -----------------------------------------------------------------------------
     def fit(self, labelled: Sequence[LabelledObservation]) -> KnowledgeBase:
@@ -130,6 +174,9 @@ class KnowledgeBase:
             self.likelihood_pos_[attribute.name] = pos / pos.sum(axis=1, keepdims=True)
             self.likelihood_neg_[attribute.name] = neg / neg.sum(axis=1, keepdims=True)
         self.prior_ = (targets.sum(axis=0) + alpha) / (len(labelled) + 2.0 * alpha)
+        # log Bayes factor P(e | z) / P(e | not z), (n_affordances, n_entities), for the votes.
+        self.log_factor_ = {name: np.log(self.likelihood_pos_[name]) - np.log(self.likelihood_neg_[name])
+                            for name in self.likelihood_pos_}
 
         # Psi between consecutive attributes, then from the last attribute to the affordances.
         self.psi_: list[NDArray[np.float64]] = []
@@ -159,6 +206,8 @@ class KnowledgeBase:
         self.tree_ = DecisionTreeClassifier(min_samples_leaf=self.tree_min_samples_leaf,
                                             random_state=self.random_state)
         self.tree_.fit(features, (targets >= 0.5).astype(int))
+        with_regions = schema.region is not None and any(item.regions for item in labelled)
+        self.regions_ = RegionModel.fit(schema, labelled, smoothing=alpha) if with_regions else None
         self.training_ = tuple(labelled)
         return self
 
@@ -201,13 +250,18 @@ class KnowledgeBase:
         if not hasattr(self, "tree_"):
             raise InputError("expected a fitted knowledge base, got one that was never fitted (call fit first)")
 
+    def _prior_log_odds(self) -> NDArray[np.float64]:
+        """(n_affordances,) the bayes reasoner's prior log-odds (see ``class_prior``)."""
+        prior = self.prior_ if self.class_prior == "training" else np.full_like(self.prior_, self.prior_.mean())
+        return np.log(prior) - np.log1p(-prior)
+
     def bayes_log_odds(self, observation: Observation) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
         """Log-odds of each affordance holding, and each observed attribute's term in it."""
         terms = {}
         for name, posterior in observation.posteriors.items():
             q = posterior.probabilities
             terms[name] = np.log(self.likelihood_pos_[name] @ q) - np.log(self.likelihood_neg_[name] @ q)
-        total = np.log(self.prior_) - np.log1p(-self.prior_) + sum(terms.values(), np.zeros(len(self.prior_)))
+        total = self._prior_log_odds() + sum(terms.values(), np.zeros(len(self.prior_)))
         return total, terms
 
     def votes(self, observation: Observation) -> tuple[Vote, ...]:
@@ -215,36 +269,44 @@ class KnowledgeBase:
         supports most (largest Bayes factor in the bayes tables), when that factor reaches
         ``uncertainty.vote_bayes_factor``. Attributes no training observation had cast none."""
         self._check_fitted()
-        least = math.log(self.uncertainty.vote_bayes_factor)
-        out = []
-        for attribute in self.schema.attributes:
-            posterior = observation.posteriors.get(attribute.name)
-            if posterior is None or not self.evidence_counts_.get(attribute.name, 0):
-                continue
-            i = int(np.argmax(posterior.probabilities))
-            log_factor = (np.log(self.likelihood_pos_[attribute.name][:, i])
-                          - np.log(self.likelihood_neg_[attribute.name][:, i]))
-            z = int(np.argmax(log_factor))
-            if log_factor[z] >= least:
-                out.append(Vote(attribute.name, attribute.entities[i], self.schema.affordances[z],
-                                float(np.exp(log_factor[z]))))
-        return tuple(out)
+        return self._votes(_blocks(self.schema, [observation]), 1)[0]
 
-    def _tree_proba(self, row: NDArray[np.float64]) -> NDArray[np.float64]:
-        probas = self.tree_.predict_proba(row[None, :])
+    def _votes(self, blocks: Mapping[str, tuple[NDArray[np.bool_], NDArray[np.float64]]], n: int
+               ) -> list[tuple[Vote, ...]]:
+        least = math.log(self.uncertainty.vote_bayes_factor)
+        out: list[list[Vote]] = [[] for _ in range(n)]
+        for attribute in self.schema.attributes:
+            mask, q = blocks[attribute.name]
+            if not mask.any() or not self.evidence_counts_.get(attribute.name, 0):
+                continue
+            entity = q.argmax(axis=1)
+            factors = self.log_factor_[attribute.name][:, entity]  # (n_affordances, n)
+            z = factors.argmax(axis=0)
+            strength = factors[z, np.arange(n)]
+            for k in np.flatnonzero(mask & (strength >= least)).tolist():
+                out[k].append(Vote(attribute.name, attribute.entities[entity[k]], self.schema.affordances[z[k]],
+                                   float(np.exp(strength[k]))))
+        return [tuple(v) for v in out]
+
+    def _tree_proba(self, rows: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(n, n_affordances) for (n, n_features) rows."""
+        probas = self.tree_.predict_proba(rows)
         classes_per_output = self.tree_.classes_
         if len(self.schema.affordances) == 1:  # scikit-learn drops the per-output lists for one output
             probas, classes_per_output = [probas], [classes_per_output]
-        out = np.zeros(len(self.schema.affordances))
+        out = np.zeros((len(rows), len(self.schema.affordances)))
         for j, (proba, classes) in enumerate(zip(probas, classes_per_output)):
-            out[j] = proba[0, list(classes).index(1)] if 1 in classes else 0.0
+            out[:, j] = proba[:, list(classes).index(1)] if 1 in classes else 0.0
         return out
 
-    def _tree_contributions(self, row: NDArray[np.float64]) -> list[tuple[str, float, str]]:
+    def _tree_contributions(self, row: NDArray[np.float64], path: NDArray[np.intp] | None = None
+                            ) -> list[tuple[str, float, str]]:
         """Per attribute: the impurity its tests removed along the row's decision path (the
-        tree's impurity is over all affordances together), and the tests themselves."""
+        tree's impurity is over all affordances together), and the tests themselves; ``path``
+        the path's nodes when already known."""
         tree = self.tree_.tree_
-        path = self.tree_.decision_path(row[None, :]).indices
+        if path is None:
+            path = self.tree_.decision_path(row[None, :]).indices
         names, owners = self.feature_names(), self._feature_attributes()
         gains: dict[str, float] = {}
         tests: dict[str, list[str]] = {}
@@ -266,54 +328,92 @@ class KnowledgeBase:
         """The thesis's hierarchical ranking: best entities attribute by attribute, each scored by
         the object's posterior times Psi from the entity chosen before it."""
         self._check_fitted()
-        steps = []
-        previous: int | None = None
+        return self._ranked_paths(_blocks(self.schema, [observation]), 1)[0]
+
+    def _ranked_paths(self, blocks: Mapping[str, tuple[NDArray[np.bool_], NDArray[np.float64]]], n: int
+                      ) -> list[tuple[PathStep, ...]]:
+        steps: list[list[PathStep]] = [[] for _ in range(n)]
+        previous: NDArray[np.intp] | None = None
         for k, attribute in enumerate(self.schema.attributes):
-            posterior = observation.posteriors.get(attribute.name)
-            score = posterior.probabilities.copy() if posterior is not None else np.ones(len(attribute.entities))
+            mask, q = blocks[attribute.name]
+            score = np.where(mask[:, None], q, 1.0)
             if previous is not None:
                 score = score * self.psi_[k - 1][previous]
-            if score.sum() <= 0.0:
-                score = np.ones_like(score)
-            score = score / score.sum()
-            order = np.argsort(-score, kind="stable")
-            chosen = tuple(attribute.entities[i] for i in order[:attribute.contexts])
-            steps.append(PathStep(attribute.name, chosen,
-                                  {e: float(s) for e, s in zip(attribute.entities, score)}, posterior is not None))
-            previous = int(order[0])
-        return tuple(steps)
+            total = score.sum(axis=1, keepdims=True)
+            empty = total[:, 0] <= 0.0
+            if empty.any():
+                score[empty], total[empty] = 1.0, float(score.shape[1])
+            score = score / total
+            order = np.argsort(-score, axis=1, kind="stable")
+            chosen = order[:, :attribute.contexts].tolist()
+            weights, observed = score.tolist(), mask.tolist()
+            entities = attribute.entities
+            for i in range(n):
+                steps[i].append(PathStep(attribute.name, tuple(entities[j] for j in chosen[i]),
+                                         dict(zip(entities, weights[i])), observed[i]))
+            previous = order[:, 0]
+        return [tuple(path) for path in steps]
 
     def predict(self, observation: Observation, *, reasoner: Reasoner = "bayes") -> Prediction:
         """Ranked affordances for one observation, with the path and the attributes that moved it."""
+        return self.predict_many([observation], reasoner=reasoner)[0]
+
+    def predict_many(self, observations: Sequence[Observation], *, reasoner: Reasoner = "bayes") -> list[Prediction]:
+        """:meth:`predict` for each observation, in order, computed for all of them at once."""
         self._check_fitted()
         if reasoner not in REASONERS:
             raise UnknownLabelError(f"expected a reasoner in {', '.join(REASONERS)}, got {reasoner!r}")
-        observation.check(self.schema)
-        missing = tuple(a for a in self.schema.attribute_names if a not in observation.posteriors)
+        for observation in observations:
+            observation.check(self.schema)
+        n = len(observations)
+        if not n:
+            return []
+        blocks = _blocks(self.schema, observations)
+        affordances = self.schema.affordances
         if reasoner == "bayes":
-            log_odds, terms = self.bayes_log_odds(observation)
+            terms = {}
+            for name, (mask, q) in blocks.items():
+                term = np.zeros((n, len(affordances)))
+                if mask.any():
+                    term[mask] = (np.log(q[mask] @ self.likelihood_pos_[name].T)
+                                  - np.log(q[mask] @ self.likelihood_neg_[name].T))
+                terms[name] = term
+            log_odds = (self._prior_log_odds()
+                        + sum(terms.values(), np.zeros((n, len(affordances)))))
             probabilities = 1.0 / (1.0 + np.exp(-log_odds))
-            best = int(np.argmax(probabilities))
-            raw = [(a, float(t[best]), observation.posteriors[a].reason or observation.posteriors[a].source)
-                   for a, t in terms.items()]
-            order = sorted(range(len(raw)), key=lambda i: -abs(raw[i][1]))
         else:
-            row = self._tree_row(observation)
-            probabilities = self._tree_proba(row)
-            best = int(np.argmax(probabilities))
-            raw = self._tree_contributions(row)
-            order = sorted(range(len(raw)), key=lambda i: -raw[i][1])
-        ranking = np.argsort(-probabilities, kind="stable")
-        affordances = tuple((self.schema.affordances[i], float(probabilities[i])) for i in ranking)
-        holds = tuple(a for a, p in affordances if p >= self.threshold) or (affordances[0][0],)
-        contributions = tuple(Contribution(*raw[i]) for i in order)
-        margin, entropy = margin_and_entropy(probabilities)
-        votes = self.votes(observation)
-        conflicts = votes if len({v.affordance for v in votes}) > 1 else ()
-        return Prediction(observation.name, affordances, holds, self.ranked_path(observation), contributions,
-                          reasoner, missing, margin=margin, entropy=entropy,
-                          unsure=margin < self.uncertainty.margin, conflicts=conflicts,
-                          unsure_margin=self.uncertainty.margin)
+            rows = np.array([self._tree_row(o) for o in observations])
+            probabilities = self._tree_proba(rows)
+            decision = self.tree_.decision_path(rows)
+        best = probabilities.argmax(axis=1)
+        ranking = np.argsort(-probabilities, axis=1, kind="stable").tolist()
+        margins, entropies = _margins_and_entropies(probabilities)
+        paths = self._ranked_paths(blocks, n)
+        votes = self._votes(blocks, n)
+        regions: list[Any] = [None] * n
+        if getattr(self, "regions_", None) is not None:
+            regions = self.regions_.rank_many(blocks, best, [list(o.posteriors) for o in observations])
+        out = []
+        for k, observation in enumerate(observations):
+            if reasoner == "bayes":
+                raw = [(a, float(terms[a][k, best[k]]), p.reason or p.source)
+                       for a, p in observation.posteriors.items()]
+                order = sorted(range(len(raw)), key=lambda i: -abs(raw[i][1]))
+            else:
+                path = decision.indices[decision.indptr[k]:decision.indptr[k + 1]]
+                raw = self._tree_contributions(rows[k], path)
+                order = sorted(range(len(raw)), key=lambda i: -raw[i][1])
+            p = probabilities[k].tolist()
+            ranked = tuple((affordances[i], p[i]) for i in ranking[k])
+            holds = tuple(a for a, q in ranked if q >= self.threshold) or (ranked[0][0],)
+            conflicts = votes[k] if len({v.affordance for v in votes[k]}) > 1 else ()
+            out.append(Prediction(
+                observation.name, ranked, holds, paths[k], tuple(Contribution(*raw[i]) for i in order), reasoner,
+                tuple(a for a in self.schema.attribute_names if a not in observation.posteriors),
+                margin=float(margins[k]), entropy=float(entropies[k]),
+                unsure=bool(margins[k] < self.uncertainty.margin), conflicts=conflicts,
+                unsure_margin=self.uncertainty.margin, regions=regions[k]))
+        return out
 
     def predict_proba(self, observations: Sequence[Observation], *, reasoner: Reasoner = "bayes") -> NDArray[np.float64]:
         """(n, n_affordances) probability of each affordance holding, schema order."""

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from affordgrasp.errors import InputError
+from affordgrasp.knowledge.regions import RegionRanking
 
 __all__ = ["Contribution", "PathStep", "Prediction", "UncertaintyOptions", "Vote", "margin_and_entropy"]
 
@@ -147,6 +148,9 @@ class Prediction:
         one affordance, schema order; empty when they agree.
     unsure_margin : float
         The threshold ``unsure`` was decided with.
+    regions : RegionRanking or None
+        The grasp regions for the best affordance, ranked, and the factors that decided them
+        (None when the knowledge base learnt no regions).
     """
 
     name: str
@@ -161,6 +165,7 @@ class Prediction:
     unsure: bool = False
     conflicts: tuple[Vote, ...] = ()
     unsure_margin: float = UncertaintyOptions().margin
+    regions: RegionRanking | None = None
 
     @property
     def best(self) -> str:
@@ -189,20 +194,29 @@ class Prediction:
         return text
 
     def explanation(self) -> dict[str, Any]:
-        """The explanation as plain JSON (the ``explanation`` of :meth:`to_dict`)."""
-        return {"path": [s.to_dict() for s in self.path],
-                "decided_by": self.decided_by,
-                "contributions": [c.to_dict() for c in self.contributions],
-                "summary": self.summary,
-                "missing_evidence": list(self.missing),
-                "conflicting_evidence": [v.to_dict() for v in self.conflicts]}
+        """The explanation as plain JSON (the ``explanation`` of :meth:`to_dict`); with regions,
+        ``regions`` says which factor (an attribute, or ``"affordance"``) decided the best region
+        over the second by how much (log-ratios, strongest first)."""
+        out = {"path": [s.to_dict() for s in self.path],
+               "decided_by": self.decided_by,
+               "contributions": [c.to_dict() for c in self.contributions],
+               "summary": self.summary,
+               "missing_evidence": list(self.missing),
+               "conflicting_evidence": [v.to_dict() for v in self.conflicts]}
+        if self.regions is not None:
+            out["regions"] = {"for_affordance": self.regions.affordance, "decided_by": self.regions.decided_by,
+                              "contributions": [{"factor": f, "log_ratio": round(v, 6)}
+                                                for f, v in self.regions.contributions]}
+        return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "reasoner": self.reasoner,
-                "affordances": [{"name": a, "probability": round(p, 6)} for a, p in self.affordances],
-                "holds": list(self.holds), "missing": list(self.missing),
-                "margin": round(self.margin, 6), "entropy": round(self.entropy, 6), "unsure": self.unsure,
-                "explanation": self.explanation()}
+        out = {"name": self.name, "reasoner": self.reasoner,
+               "affordances": [{"name": a, "probability": round(p, 6)} for a, p in self.affordances],
+               "holds": list(self.holds), "missing": list(self.missing),
+               "margin": round(self.margin, 6), "entropy": round(self.entropy, 6), "unsure": self.unsure}
+        if self.regions is not None:
+            out["regions"] = [{"name": g, "probability": round(p, 6)} for g, p in self.regions.regions]
+        return {**out, "explanation": self.explanation()}
 
 
 def margin_and_entropy(probabilities: Sequence[float]) -> tuple[float, float]:
