@@ -77,3 +77,42 @@ def test_errors_are_one_line(cornell: Path, tmp_path: Path, args: list[str], cod
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+# -- evaluate grasps --data builtin --sim -----------------------------------------------------------
+@pytest.fixture(scope="module")
+def builtin_small(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from affordgrasp.datasets.builtin import build_builtin
+
+    root = tmp_path_factory.mktemp("builtin")
+    build_builtin(root, views=1, elevations_deg=(45.0,), objects=["lemon"], seed=0)
+    return root
+
+
+def test_sim_executes_the_grasps_and_writes_the_scores(builtin_small: Path, tmp_path: Path) -> None:
+    pytest.importorskip("pybullet")
+    out = tmp_path / "sim"
+    result = runner.invoke(app, ["evaluate", "grasps", "--data", "builtin", str(builtin_small), "--sim",
+                                 "--split", "all", "--top-k", "1", "--out", str(out), "--json"])
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    assert payload["sim"] is True and payload["views"] == 1 and payload["top_k"] == 1
+    assert set(payload["overall"]) >= {"after", "before", "random", "density_camera", "antipodal"}
+    (view,) = payload["per_view"]
+    assert view["object"] == "lemon" and view["grasps"]
+    assert {g["status"] for g in view["grasps"]} <= {"held", "dropped", "infeasible", "error"}
+    assert (out / "sim_success_by_rank.png").is_file() and (out / "sim_grasps.md").is_file()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--data", "builtin", "{builtin}"], "--sim"),
+    (["--data", "cornell", "{builtin}", "--sim"], "--data builtin"),
+    (["--data", "builtin", "{builtin}", "--sim", "--object", "teapot"], "teapot"),
+])
+def test_sim_errors_are_one_line(builtin_small: Path, tmp_path: Path, args: list[str], message: str) -> None:
+    args = [a.format(builtin=builtin_small) for a in args]
+    result = runner.invoke(app, ["evaluate", "grasps", *args, "--out", str(tmp_path / "out")])
+    assert result.exit_code == 3, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
+    assert not (tmp_path / "out").exists()

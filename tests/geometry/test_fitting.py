@@ -351,3 +351,43 @@ def test_bad_viewpoint_and_plane_are_rejected():
         fit_superquadric(points, support_plane=SupportPlane(np.zeros(3), 0.1))
     with pytest.raises(InputError, match="refine_distance"):
         FitOptions(refine_distance="euclid")
+
+
+# ---------------------------------------------------------------------------- warm start
+@settings(max_examples=8)
+@given(seed=seeds, partial=st.booleans())
+def test_a_warm_start_near_the_truth_refits_as_well_as_a_cold_fit(seed, partial):
+    """The next frame of a tracked object: the last model, slightly off, is the only start."""
+    rng = np.random.default_rng(seed)
+    truth = random_superquadric(rng)
+    cloud = view_cloud(truth, rng, n_points=2000, partial=partial, noise=0.01)
+    viewpoint = cloud.viewpoint_m if partial else None
+    # The previous frame's model: 2 mm and 1 degree off, 3 % larger.
+    turn = Rotation.from_rotvec(np.deg2rad(1.0) * rng.normal(size=3) / np.sqrt(3)).as_matrix()
+    start = Superquadric(truth.scale * 1.03, truth.exponents, turn @ truth.rotation,
+                         truth.translation + 0.002 * rng.normal(size=3) / np.sqrt(3))
+    options = FitOptions()
+    warm = fit_superquadric(cloud.points_m, viewpoint, options=options, warm_start=start,
+                            rng=np.random.default_rng(seed))
+    cold = fit_superquadric(cloud.points_m, viewpoint, options=options, rng=np.random.default_rng(seed))
+    assert warm.iterations <= options.warm_rounds * options.warm_iterations < cold.iterations
+    assert _iou(warm, truth) >= min(_iou(cold, truth), 0.9) - 0.05
+    assert warm.inliers.shape == (cloud.points_m.shape[0],)
+
+
+def test_a_warm_fit_is_deterministic_for_a_seed():
+    rng = np.random.default_rng(4)
+    truth = random_superquadric(rng)
+    cloud = view_cloud(truth, rng, n_points=3000, partial=True, noise=0.01)
+    fits = [fit_superquadric(cloud.points_m, cloud.viewpoint_m, warm_start=truth, rng=np.random.default_rng(1))
+            for _ in range(2)]
+    np.testing.assert_array_equal(fits[0].scale, fits[1].scale)
+    np.testing.assert_array_equal(fits[0].rotation, fits[1].rotation)
+
+
+def test_a_warm_start_must_be_a_superquadric():
+    points = view_cloud(random_superquadric(np.random.default_rng(0)), np.random.default_rng(0), n_points=200).points_m
+    with pytest.raises(InputError, match="warm_start"):
+        fit_superquadric(points, warm_start=[0.1, 0.1, 0.1])
+    with pytest.raises(InputError, match="warm_iterations"):
+        FitOptions(warm_iterations=0)

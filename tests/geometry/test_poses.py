@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -52,13 +52,48 @@ def fd_outward_normal(superquadric: Superquadric, point_m: np.ndarray) -> np.nda
     return gradient / np.linalg.norm(gradient)
 
 
+def contact_on_ray(superquadric: Superquadric, centroid: np.ndarray) -> np.ndarray:
+    """The surface point on the ray from the centre through ``centroid``, by bisection."""
+    direction = superquadric.obj_from_cloud(np.asarray(centroid)[None])[0]
+    low, high = 0.0, 1.0
+    while superquadric.inside_outside(superquadric.cloud_from_obj((high * direction)[None]))[0] < 1.0:
+        high *= 2.0
+    for _ in range(80):
+        mid = 0.5 * (low + high)
+        inside = superquadric.inside_outside(superquadric.cloud_from_obj((mid * direction)[None]))[0] < 1.0
+        low, high = (mid, high) if inside else (low, mid)
+    return superquadric.cloud_from_obj((0.5 * (low + high) * direction)[None])[0]
+
+
+def in_hand_frame(pose, points: np.ndarray) -> np.ndarray:
+    return (np.asarray(points) - pose.position_m) @ pose.rotation
+
+
+def points_in_swept_boxes(pose, hand, points: np.ndarray, options: PoseOptions = PoseOptions()) -> bool:
+    """Whether any point lies in the hand's grown boxes anywhere from the pre-grasp pose to the pose."""
+    local = in_hand_frame(pose, points)
+    grow = options.collision_margin_m
+    for low, high in hand.solid_boxes(hand.max_opening_m):
+        low = low - grow - np.array([0.0, 0.0, options.pregrasp_m])
+        if np.any(np.all((local >= low) & (local <= high + grow), axis=1)):
+            return True
+    return False
+
+
+def surface_cloud(superquadric: Superquadric) -> np.ndarray:
+    """The model's surface at a tenth of its largest semi-axis (well under the thinning cap)."""
+    return superquadric.sample_surface(float(superquadric.scale.max()) / 10)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.data())
 def test_pose_properties_on_random_superquadrics(data: st.DataObject) -> None:
     superquadric = data.draw(superquadrics())
     centroid = data.draw(centroids(superquadric))
     hand = data.draw(st.sampled_from([ICUB, FRANKA]))
-    pose = hand_pose(centroid, superquadric, hand, frame_id="camera")
+    cloud = surface_cloud(superquadric)
+    options = PoseOptions()
+    pose = hand_pose(centroid, superquadric, hand, frame_id="camera", cloud_m=cloud)
     rotation = pose.rotation
 
     np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-12)
@@ -70,46 +105,45 @@ def test_pose_properties_on_random_superquadrics(data: st.DataObject) -> None:
     assert abs(pose.closing_axis @ pose.approach) < 1e-12
     assert pose.frame_id == "camera"
 
-    # The contact point: on the surface, on the ray from the centre through the centroid.
-    contact = pose.position_m + hand.grasp_depth_m * pose.approach
-    assert superquadric.inside_outside(contact[None])[0] == pytest.approx(1.0, rel=1e-9)
-    ray = superquadric.obj_from_cloud(np.stack([contact, centroid]))
-    assert np.linalg.norm(np.cross(*ray)) <= 1e-9 * np.linalg.norm(ray[0]) * np.linalg.norm(ray[1])
-    assert ray[0] @ ray[1] > 0
+    # The TCP is the grasp point, grasp_depth_m ahead of the palm.
+    np.testing.assert_allclose(pose.grasp_point_m, pose.position_m + hand.grasp_depth_m * pose.approach, atol=1e-12)
 
-    # The approach is the inward normal there.
+    # It lies on the approach line through the contact: the surface point on the ray from the
+    # centre through the centroid, where the approach is the inward normal.
+    contact = contact_on_ray(superquadric, centroid)
+    depth = (pose.grasp_point_m - contact) @ pose.approach
+    np.testing.assert_allclose(pose.grasp_point_m, contact + depth * pose.approach, atol=1e-9)
     contact_obj = superquadric.obj_from_cloud(contact[None])[0]
-    # The finite-difference step must not straddle an axis plane.
-    assume(np.all(np.abs(contact_obj) > 1e-4 * superquadric.scale))
+    assume(np.all(np.abs(contact_obj) > 1e-4 * superquadric.scale))  # the step must not straddle an axis plane
     assert pose.approach @ fd_outward_normal(superquadric, contact) == pytest.approx(-1.0, abs=1e-6)
 
-    # The grasp point lies along the approach, no deeper than the fingers reach.
-    depth = (pose.grasp_point_m - contact) @ pose.approach
-    np.testing.assert_allclose(pose.grasp_point_m, contact + depth * pose.approach, atol=1e-12)
-    reach = hand.finger_depth_m - hand.grasp_depth_m
-    expected_depth = np.clip((superquadric.translation - contact) @ pose.approach, 0, reach)
-    assert depth == pytest.approx(expected_depth, abs=1e-12)
+    # Its depth aims at the point of the line nearest the centre, never past it nor off the surface,
+    # and stops where the palm would come within its clearance of the object.
+    target = (superquadric.translation - contact) @ pose.approach
+    assert -1e-9 <= depth <= max(target, 0.0) + 1e-9
+    if hand.body_box_m is None:
+        assert depth == pytest.approx(max(min(target, hand.grasp_depth_m - options.palm_clearance_m), 0.0), abs=1e-9)
+    else:
+        local = in_hand_frame(pose, cloud)
+        (low, high), grow = hand.body_box_m, options.collision_margin_m
+        under = np.all((local[:, :2] >= low[:2] - grow) & (local[:, :2] <= high[:2] + grow), axis=1)
+        front = high[2] + options.palm_clearance_m
+        if depth > 1e-9:
+            assert np.all(local[under, 2] >= front - 1e-9)
+        if 1e-9 < depth < target - 1e-9:  # stopped short of the centre: by the palm
+            assert local[under, 2].min() == pytest.approx(front, abs=1e-9)
 
-    # The width is the chord through the grasp point, the narrowest one that fits the hand.
+    # The width is the chord through the TCP along the closing axis.
     assert pose.width_m == pytest.approx(
         measured_chord(superquadric, pose.grasp_point_m, pose.closing_axis), abs=1e-4
     )
-    axes = superquadric.rotation.T
-    projected = axes - np.outer(axes @ pose.approach, pose.approach)
-    lengths = np.linalg.norm(projected, axis=1)
-    usable = lengths > PoseOptions().min_axis_projection
-    widths = np.array(
-        [
-            measured_chord(superquadric, pose.grasp_point_m, d / n)
-            for d, n in zip(projected[usable], lengths[usable], strict=True)
-        ]
-    )
-    near_limit = np.minimum(np.abs(widths - hand.min_opening_m), np.abs(widths - hand.max_opening_m))
-    assume(np.all((near_limit > 2e-4) | (widths < 2e-4)))
-    fits = (widths > 2e-4) & (widths >= hand.min_opening_m) & (widths <= hand.max_opening_m)
-    assert pose.feasible == fits.any()
-    if fits.any():
-        assert pose.width_m == pytest.approx(widths[fits].min(), abs=1e-4)
+    # Feasible exactly when that chord fits the opening with its clearance and no object point
+    # lies in the hand's way from the pre-grasp pose on.
+    near_limit = min(abs(pose.width_m - hand.min_opening_m),
+                     abs(pose.width_m + options.opening_clearance_m - hand.max_opening_m))
+    assume(near_limit > 2e-4 and pose.width_m > 2e-4)
+    fits = hand.min_opening_m <= pose.width_m <= hand.max_opening_m - options.opening_clearance_m
+    assert pose.feasible == (fits and not points_in_swept_boxes(pose, hand, cloud, options))
 
 
 @settings(max_examples=60, deadline=None)
@@ -120,8 +154,10 @@ def test_the_hand_never_comes_up_through_the_support(data: st.DataObject) -> Non
     up = np.array([data.draw(st.floats(-1.0, 1.0)) for _ in range(3)])
     assume(np.linalg.norm(up) > 0.1)
     up /= np.linalg.norm(up)
+    # A support far below the object: its normal turns the approach, its height blocks nothing.
+    far_below = SupportPlane(up, 10.0 - float(up @ superquadric.translation))
     free = hand_pose(centroid, superquadric, ICUB)
-    held = hand_pose(centroid, superquadric, ICUB, support_plane=SupportPlane(up, 0.0))
+    held = hand_pose(centroid, superquadric, ICUB, support_plane=far_below)
     assert held.approach @ up <= 1e-9
     assert np.linalg.norm(held.approach) == pytest.approx(1.0)
     rising = free.approach @ up
@@ -134,37 +170,133 @@ def test_the_hand_never_comes_up_through_the_support(data: st.DataObject) -> Non
             assert not held.feasible
 
 
-def test_side_and_top_grasps_of_a_mug() -> None:
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(st.data())
+def test_feasible_poses_keep_the_whole_hand_above_the_support(data: st.DataObject) -> None:
+    superquadric = data.draw(superquadrics())
+    centroid = data.draw(centroids(superquadric))
+    hand = data.draw(st.sampled_from([ICUB, FRANKA]))
+    height = data.draw(st.floats(-0.2, 0.2))  # the support from well below to through the object
+    plane = SupportPlane(UP, -(float(superquadric.translation[2]) - float(superquadric.scale.max()) + height))
+    options = PoseOptions()
+    pose = hand_pose(centroid, superquadric, hand, support_plane=plane, cloud_m=surface_cloud(superquadric))
+    boxes = hand.solid_boxes(hand.max_opening_m)
+    if len(boxes):
+        corners = np.array([[box[(i >> k) & 1, k] for k in range(3)] for box in boxes for i in range(8)])
+    else:
+        corners = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, hand.finger_depth_m]])
+    lowest = min(plane.signed_distance((pose.position_m - back * pose.approach) + corners @ pose.rotation.T).min()
+                 for back in (0.0, options.pregrasp_m))
+    if lowest < options.support_clearance_m - 1e-9:  # the hand would reach the support: never feasible
+        assert not pose.feasible
+
+
+CAN = Superquadric(scale=[0.033, 0.033, 0.06], exponents=[0.2, 1.0], translation=[0.0, 0.0, 0.06])
+
+
+def test_the_fingers_close_across_a_can_not_on_its_surface() -> None:
+    side = hand_pose([0.05, 0.0, 0.06], CAN, FRANKA, support_plane=TABLE)
+    np.testing.assert_allclose(side.approach, [-1.0, 0.0, 0.0], atol=1e-9)
+    assert side.feasible
+    assert side.width_m == pytest.approx(0.066, abs=1e-4)  # across the diameter
+    assert abs(side.closing_axis[2]) < 1e-9  # level, not along the can's height
+    # The TCP nearly on the axis: the body's front face stops its clearance short of the can.
+    front = side.position_m[0] - FRANKA.body_box_m[1, 2]
+    assert front == pytest.approx(0.033 + PoseOptions().palm_clearance_m, abs=2e-4)  # samples 4 mm apart
+    assert abs(side.grasp_point_m[0]) < 1e-3
+
+    top = hand_pose([0.0, 0.0, 0.2], CAN, FRANKA, support_plane=TABLE)
+    np.testing.assert_allclose(top.approach, [0.0, 0.0, -1.0], atol=1e-9)
+    assert top.feasible and top.width_m == pytest.approx(0.066, abs=1e-4)
+    # From above the can's centre is out of reach: the TCP goes as deep as the palm allows.
+    reach = FRANKA.grasp_depth_m - FRANKA.body_box_m[1, 2] - PoseOptions().palm_clearance_m
+    assert top.grasp_point_m[2] == pytest.approx(0.12 - reach, abs=1e-4)
+
+
+def test_the_hand_body_keeps_off_the_table() -> None:
+    low = [0.05, 0.0, 0.02]
+    on_table = hand_pose(low, CAN, FRANKA, support_plane=TABLE)
+    assert not on_table.feasible  # the 63 mm thick body would reach under the table
+    floating = hand_pose(low, CAN, FRANKA, support_plane=SupportPlane(UP, 1.0))
+    assert floating.feasible
+    np.testing.assert_allclose(floating.approach, on_table.approach, atol=1e-12)
+    assert hand_pose([0.05, 0.0, 0.06], CAN, FRANKA, support_plane=TABLE).feasible
+
+
+def test_a_flat_piece_on_the_table_is_pinched_by_the_fingertips() -> None:
+    options = PoseOptions()
+    piece = Superquadric(scale=[0.025, 0.0125, 0.004], exponents=[0.1, 0.1], translation=[0.0, 0.0, 0.004])
+    pose = hand_pose([0.0, 0.0, 0.05], piece, FRANKA, support_plane=TABLE)
+    np.testing.assert_allclose(pose.approach, [0.0, 0.0, -1.0], atol=1e-9)
+    assert pose.feasible
+    # The 8 mm piece is lower than the fingers reach past the TCP: the TCP stands off its top
+    # face so that the fingertips keep their clearance above the table, and still grip.
+    tip_height = pose.grasp_point_m[2] - (FRANKA.finger_depth_m - FRANKA.grasp_depth_m)
+    assert tip_height == pytest.approx(options.support_clearance_m, abs=1e-6)
+    assert pose.grasp_point_m[2] > 0.008 and 0.008 - tip_height >= options.min_grip_m
+    assert pose.width_m == pytest.approx(0.025, abs=1e-4)  # across its narrow side
+    thinner = Superquadric(scale=[0.025, 0.0125, 0.001], exponents=[0.1, 0.1], translation=[0.0, 0.0, 0.001])
+    assert not hand_pose([0.0, 0.0, 0.05], thinner, FRANKA, support_plane=TABLE).feasible  # a 2 mm card
+
+
+def test_the_opening_keeps_a_clearance() -> None:
+    clearance = PoseOptions().opening_clearance_m
+    for radius, fits in ((0.036, True), (0.038, False)):  # chords of 72 and 75 mm: the palm stops short of the axis
+        can = Superquadric(scale=[radius, radius, 0.06], exponents=[0.2, 1.0], translation=[0.0, 0.0, 0.06])
+        pose = hand_pose([0.1, 0.0, 0.06], can, FRANKA, support_plane=TABLE)
+        assert pose.width_m == pytest.approx(
+            measured_chord(can, pose.grasp_point_m, pose.closing_axis), abs=1e-4)
+        assert (pose.width_m + clearance <= FRANKA.max_opening_m) == fits
+        assert pose.feasible == fits
+    loose = hand_pose([0.1, 0.0, 0.06], can, FRANKA, support_plane=TABLE,
+                      options=PoseOptions(opening_clearance_m=0.0))
+    assert loose.feasible
+
+
+def test_an_object_point_in_the_hands_way_blocks_the_grasp() -> None:
+    cloud = CAN.sample_surface(0.003)
+    clear = hand_pose([0.05, 0.0, 0.06], CAN, FRANKA, support_plane=TABLE, cloud_m=cloud)
+    assert clear.feasible
+    # A point beside the can, where the +x finger passes 5 cm before it closes.
+    finger = FRANKA.finger_box_m + np.array([0.5 * FRANKA.max_opening_m, 0.0, -0.05])
+    in_the_way = clear.position_m + clear.rotation @ finger.mean(axis=0)
+    blocked = hand_pose([0.05, 0.0, 0.06], CAN, FRANKA, support_plane=TABLE, cloud_m=np.vstack([cloud, in_the_way]))
+    assert not blocked.feasible or not np.allclose(blocked.closing_axis, clear.closing_axis)
+    np.testing.assert_allclose(blocked.approach, clear.approach)
+
+
+def test_side_and_top_grasps_of_a_mug_with_a_hand_without_boxes() -> None:
+    clearance = PoseOptions().palm_clearance_m
     side = hand_pose([0.05, 0.0, 0.0], MUG, ICUB)
     np.testing.assert_allclose(side.approach, [-1.0, 0.0, 0.0], atol=1e-9)
-    np.testing.assert_allclose(side.grasp_point_m, [0.0, 0.0, 0.0], atol=1e-9)  # reaches the axis
+    # No body box: the palm centre keeps its clearance from the contact.
+    np.testing.assert_allclose(side.position_m, [0.04 + clearance, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(side.grasp_point_m, [0.04 + clearance - ICUB.grasp_depth_m, 0.0, 0.0], atol=1e-9)
     assert abs(side.closing_axis[2]) < 1e-9  # closes across the diameter, not along the 0.1 m height
-    assert side.width_m == pytest.approx(0.08, abs=1e-6)
+    assert side.width_m == pytest.approx(2 * np.sqrt(0.04**2 - side.grasp_point_m[0] ** 2), abs=1e-6)
     assert side.feasible
-    np.testing.assert_allclose(side.position_m, [0.04 + ICUB.grasp_depth_m, 0.0, 0.0], atol=1e-9)
-
-    shallow = hand_pose([0.05, 0.0, 0.0], MUG, FRANKA)  # the jaws reach 8.6 mm past the contact
-    reach = FRANKA.finger_depth_m - FRANKA.grasp_depth_m
-    assert shallow.width_m == pytest.approx(2 * np.sqrt(0.04**2 - (0.04 - reach) ** 2), abs=1e-6)
-    assert shallow.feasible
 
     top = hand_pose([0.0, 0.0, 0.08], MUG, ICUB)
     np.testing.assert_allclose(top.approach, [0.0, 0.0, -1.0], atol=1e-9)
-    assert top.width_m == pytest.approx(0.08, abs=1e-6)
+    assert top.width_m == pytest.approx(0.08, abs=1e-4)  # 25 mm below the rounded top
     assert top.feasible
 
 
+MUG_ON_TABLE = Superquadric(scale=[0.04, 0.04, 0.05], exponents=[0.2, 1.0], translation=[0.0, 0.0, 0.05])
+
+
 def test_a_mug_on_a_table() -> None:
-    bottom = hand_pose([0.0, 0.0, -0.08], MUG, ICUB, support_plane=TABLE)
+    bottom = hand_pose([0.0, 0.0, -0.03], MUG_ON_TABLE, ICUB, support_plane=TABLE)
     assert not bottom.feasible
     assert bottom.approach @ UP == pytest.approx(0.0, abs=1e-12)
-    low_side = hand_pose([0.05, 0.0, -0.02], MUG, ICUB, support_plane=TABLE)  # barely upward normal
+    low_side = hand_pose([0.05, 0.0, 0.03], MUG_ON_TABLE, ICUB, support_plane=TABLE)  # barely upward normal
     assert low_side.approach @ UP <= 1e-9
     assert low_side.feasible
-    below = hand_pose([0.05, 0.0, -0.05], BALL, ICUB, support_plane=TABLE)  # 45 degrees from below
+    ball = Superquadric(scale=[0.05, 0.05, 0.05], exponents=[1.0, 1.0], translation=[0.0, 0.0, 0.05])
+    below = hand_pose([0.05, 0.0, 0.0], ball, ICUB, support_plane=TABLE)  # 45 degrees from below
     np.testing.assert_allclose(below.approach, [-1.0, 0.0, 0.0], atol=1e-9)
     assert not below.feasible
-    top = hand_pose([0.0, 0.0, 0.08], MUG, ICUB, support_plane=TABLE)
+    top = hand_pose([0.0, 0.0, 0.13], MUG_ON_TABLE, ICUB, support_plane=TABLE)
     np.testing.assert_allclose(top.approach, [0.0, 0.0, -1.0], atol=1e-9)
     assert top.feasible
 
@@ -176,11 +308,10 @@ def test_too_wide_objects_are_not_feasible() -> None:
     assert pose.width_m > ICUB.max_opening_m
 
 
-def test_hand_superquadric_sits_on_the_contact() -> None:
+def test_hand_superquadric_sits_on_the_tcp() -> None:
     pose = hand_pose([0.05, 0.01, 0.02], MUG, ICUB)
     h = hand_superquadric(pose, ICUB)
-    contact = pose.position_m + ICUB.grasp_depth_m * pose.approach
-    np.testing.assert_allclose(h.translation, contact)
+    np.testing.assert_allclose(h.translation, pose.grasp_point_m)
     np.testing.assert_allclose(h.rotation, pose.rotation)
     np.testing.assert_allclose(h.scale, ICUB.semi_axes_m)
     # The palm is at the back pole of H along the approach.
@@ -189,13 +320,14 @@ def test_hand_superquadric_sits_on_the_contact() -> None:
 
 def test_batch_poses_match_single_poses() -> None:
     rng = np.random.default_rng(0)
-    points = rng.normal(size=(7, 3)) * 0.05
-    batch = hand_poses(points, MUG, ICUB, support_plane=TABLE)
-    for point, pose in zip(points, batch, strict=True):
-        single = hand_pose(point, MUG, ICUB, support_plane=TABLE)
-        np.testing.assert_allclose(single.position_m, pose.position_m)
-        np.testing.assert_allclose(single.quaternion_xyzw, pose.quaternion_xyzw)
-        assert single.feasible == pose.feasible
+    points = rng.normal(size=(7, 3)) * 0.05 + MUG_ON_TABLE.translation
+    for hand in (ICUB, FRANKA):
+        batch = hand_poses(points, MUG_ON_TABLE, hand, support_plane=TABLE)
+        for point, pose in zip(points, batch, strict=True):
+            single = hand_pose(point, MUG_ON_TABLE, hand, support_plane=TABLE)
+            np.testing.assert_allclose(single.position_m, pose.position_m)
+            np.testing.assert_allclose(single.quaternion_xyzw, pose.quaternion_xyzw)
+            assert single.feasible == pose.feasible
 
 
 @pytest.mark.parametrize(
@@ -221,12 +353,29 @@ def test_a_bare_normal_is_not_a_support_plane() -> None:
         hand_poses(np.array([[0.1, 0.0, 0.0]]), MUG, ICUB, support_plane=(UP, 0.0))
 
 
-def test_only_the_support_planes_normal_moves_the_hand() -> None:
+def test_supports_far_below_only_turn_the_approach() -> None:
     points = np.array([[0.05, 0.0, -0.02], [0.0, 0.0, -0.08], [0.03, 0.03, 0.03]])
-    low = hand_poses(points, MUG, ICUB, support_plane=TABLE)
-    high = hand_poses(points, MUG, ICUB, support_plane=SupportPlane(UP, -0.5))
-    for a, b in zip(low, high, strict=True):
-        assert a.to_dict() == b.to_dict()
+    for hand in (ICUB, FRANKA):
+        low = hand_poses(points, MUG, hand, support_plane=SupportPlane(UP, 1.0))
+        lower = hand_poses(points, MUG, hand, support_plane=SupportPlane(UP, 5.0))
+        for a, b in zip(low, lower, strict=True):
+            assert a.to_dict() == b.to_dict()
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("palm_clearance_m", -0.001), ("opening_clearance_m", np.nan), ("support_clearance_m", "5 mm"),
+     ("collision_margin_m", np.inf), ("pregrasp_m", -1.0), ("model_spacing_m", 0.0), ("max_cloud_points", 0),
+     ("max_cloud_points", 2.5)],
+)
+def test_bad_pose_options_raise(key: str, value) -> None:
+    with pytest.raises(InputError, match=key):
+        PoseOptions(**{key: value})
+
+
+def test_a_bad_cloud_raises() -> None:
+    with pytest.raises(InputError, match="cloud_m"):
+        hand_pose([0.1, 0.0, 0.0], MUG, FRANKA, cloud_m=np.array([[0.0, np.nan, 0.0]]))
 
 
 def test_candidates_regions_and_poses_run_in_real_time() -> None:

@@ -93,3 +93,26 @@ def test_a_bare_normal_is_not_a_support_plane():
     cup = Superquadric(scale=[0.04, 0.04, 0.06], exponents=[0.1, 1.0])
     with pytest.raises(InputError, match="expected support_plane as a SupportPlane or None, got ndarray"):
         constrained_grasps(grasp_candidates(cup), cup, load_hand("icub"), contain=True, support_plane=np.array([0, 0, 1.0]))
+
+
+def test_franka_grasps_keep_the_hand_off_the_table_and_rank_the_feasible_first():
+    truth, plane = standing_object([0.033, 0.033, 0.06], [0.2, 1.0])  # a soda can
+    fitted = fit_cloud(camera_view(truth), viewpoint=np.zeros(3), support_plane=plane, rng=np.random.default_rng(0))
+    candidates = grasp_candidates(fitted.superquadric, fitted.points_m)
+    franka = load_hand("franka_hand")
+    grasps = constrained_grasps(candidates, fitted.superquadric, franka, contain=False,
+                                support_plane=fitted.support_plane)
+    assert grasps.after and grasps.after[0].pose.feasible
+    corners = np.array([[box[(i >> k) & 1, k] for k in range(3)]
+                        for box in franka.solid_boxes(franka.max_opening_m) for i in range(8)])
+    for region in grasps.after:
+        assert region.opening == (1.0 if region.pose.feasible else ScoringOptions().infeasible_factor)
+        if region.pose.feasible:
+            world = region.pose.position_m + corners @ region.pose.rotation.T
+            assert fitted.support_plane.signed_distance(world).min() > 0.0
+    # Object points all round the can (a sleeve 1 cm out) leave the hand no way in.
+    sleeve = Superquadric(scale=[0.043, 0.043, 0.07], exponents=[0.2, 1.0], rotation=fitted.superquadric.rotation,
+                          translation=fitted.superquadric.translation).sample_surface(0.003)
+    boxed = constrained_grasps(candidates, fitted.superquadric, franka, contain=False,
+                               support_plane=fitted.support_plane, cloud_m=sleeve)
+    assert boxed.after and not any(region.pose.feasible for region in boxed.after)

@@ -38,7 +38,11 @@ ALLOWED: dict[str, frozenset[str]] = {
     "batch": _CORE,
     "evaluation": _CORE | {"batch", "report"},
     # The command line reads the package's version from its root.
-    "cli": _CORE | {"ros", "batch", "evaluation", "report", "__init__"},
+    "cli": _CORE | {"ros", "batch", "evaluation", "report", "service", "__init__"},
+    # The HTTP service runs the pipeline as the command line does, beside it; its client
+    # speaks HTTP and knows nothing of the package but its errors.
+    "service": _CORE | {"ros", "__init__"},
+    "client": frozenset(),
     "__init__": frozenset({"geometry"}),
 }
 

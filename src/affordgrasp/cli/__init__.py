@@ -13,6 +13,7 @@ from affordgrasp.cli import data as _data  # noqa: E402,F401  isort: skip
 from affordgrasp.cli import demo as _demo  # noqa: E402,F401  isort: skip
 from affordgrasp.cli import geometry as _geometry  # noqa: E402,F401  isort: skip
 from affordgrasp.cli import predict as _predict  # noqa: E402,F401  isort: skip
+from affordgrasp.cli import serve as _serve  # noqa: E402,F401  isort: skip
 
 
 def main() -> None:

@@ -19,14 +19,18 @@ from rich.text import Text
 
 from affordgrasp.cli._app import app
 from affordgrasp.cli._common import (
+    EXIT_PARTIAL,
+    check_output_file,
     console,
     err_console,
     executor,
     jsonable,
     load_cloud,
+    parse_plane,
     parse_point,
     print_json,
     progress_bar,
+    refuse_overwriting_inputs,
     reported_errors,
     staged_progress,
     warn,
@@ -67,12 +71,23 @@ class Storage(str, enum.Enum):
     mcap = "mcap"
 
 
+class GraspFormatName(str, enum.Enum):
+    """--format: the values of :class:`affordgrasp.ros.grasp_formats.GraspFormat` (named here so
+    that the command line starts without loading the ROS modules)."""
+
+    json = "json"
+    moveit = "moveit"
+    graspnet = "graspnet"
+    transforms = "transforms"
+
+
 # The three ways to run; every flag not in ONLY_WITH suits all three.
 MODES = ("--cloud", "--batch", "--bag")
 ONLY_WITH: dict[str, tuple[str, ...]] = {
     **dict.fromkeys(("--image", "--scene", "--frame"), ("--cloud",)),  # a view or a message brings its own
     **dict.fromkeys(("--viewpoint", "--plane", "--no-plane", "--up", "--units"), ("--cloud", "--bag")),
-    **dict.fromkeys(("--out", "--workers", "--ray-address"), ("--batch",)),
+    "--out": ("--batch", "--cloud"),
+    **dict.fromkeys(("--workers", "--ray-address"), ("--batch",)),
     **dict.fromkeys(("--cloud-topic", "--image-topic", "--out-bag", "--ros", "--storage"), ("--bag",)),
 }
 EITHER = (("--scene", "--room"), ("--plane", "--no-plane"))  # one or the other, never both
@@ -197,7 +212,8 @@ def predict_command(
     scene: Path = input_file_option(None, "--scene", help="An image of the scene around it."),
     room: str = ROOM,
     batch: Path = typer.Option(None, "--batch", exists=True, file_okay=False, help="Run every view of a built-in-format data set instead."),
-    out: Path = output_file_option(None, "--out", help="With --batch: write one JSON line per view here."),
+    out: Path = output_file_option(None, "--out", help="With --batch: write one JSON line per view here. With --cloud: "
+                                                        "write the grasps in --format here (.npy for graspnet and transforms)."),
     bag: Path = typer.Option(None, "--bag", exists=True,
                              help="Run every cloud message of a ROS bag instead: a ROS 1 .bag file, or a ROS 2 bag directory (or its .db3 / .mcap file)."),
     cloud_topic: str = typer.Option(None, "--cloud-topic", help="With --bag: the sensor_msgs/PointCloud2 topic (points in metres, in the message's frame)."),
@@ -229,28 +245,41 @@ def predict_command(
     workers: int = WORKERS,
     ray_address: str = RAY_ADDRESS,
     json_output: bool = json_option("Print JSON (schema: affordgrasp/data/prediction.schema.json); with --bag one line per message."),
+    grasp_format: GraspFormatName = typer.Option(
+        GraspFormatName.json, "--format",
+        help="Grasps as: json (the prediction), moveit (moveit_msgs/Grasp dicts; with --bag, also Grasp messages on "
+             "/affordgrasp/moveit_grasps of --out-bag), graspnet (graspnetAPI's 17-number rows, .npy) or transforms "
+             "(N x 4 x 4 hand-to-cloud, .npy); graspnet and transforms need --out."),
 ) -> None:
     """Attributes, ranked affordances with their explanation, and affordance-constrained grasp poses."""
     with reported_errors():
         mode = _mode(ctx)
+        _check_format(grasp_format, mode, out=out, out_bag=out_bag)
+        _check_paths(cloud=cloud, image=image, scene=scene, batch=batch, bag=bag, kb_path=kb_path, model=model,
+                     out=out, out_bag=out_bag)
         if mode == "--batch":
             with _batch_spec(kb_path, model, reasoner, hand) as spec:
                 _batch(spec, executor(executor_name, workers, ray_address), batch, out, room, seed, json_output)
             return
         ros_version = None if out_bag is None else _out_bag_version(out_bag, ros, storage)
-        crop, scene_image = _image(image), _image(scene)  # a bad image fails before the models load
+        # Bad values and images fail before the models load.
+        support_plane, up_m = parse_plane(plane), None if up is None else parse_point(up, option="--up")
+        given_viewpoint = None if viewpoint is None else parse_point(viewpoint)
+        crop, scene_image = _image(image), _image(scene)
         pipeline = _pipeline(kb_path, model, reasoner, hand, units, find_plane=not no_plane)
-        up_m = None if up is None else parse_point(up, option="--up")
         if mode == "--bag":
             _bag(pipeline, bag, cloud_topic=cloud_topic, image_topic=image_topic, out_bag=out_bag,
                  ros_version=ros_version, storage=(storage or Storage.sqlite3).value, room=room,
-                 viewpoint=np.zeros(3) if viewpoint is None else parse_point(viewpoint), plane=_plane(plane),
-                 up=up_m, seed=seed, json_output=json_output)
+                 viewpoint=np.zeros(3) if given_viewpoint is None else given_viewpoint, plane=support_plane,
+                 up=up_m, seed=seed, json_output=json_output, moveit=grasp_format is GraspFormatName.moveit)
             return
         data, camera, _ = load_cloud(cloud, units, viewpoint, raw=False)
         result = pipeline.predict(data.points_m, colors_rgb=data.colors_rgb, image=crop, scene=scene_image,
-                                  room=room, viewpoint=camera, support_plane=_plane(plane), up=up_m, frame_id=frame,
+                                  room=room, viewpoint=camera, support_plane=support_plane, up=up_m, frame_id=frame,
                                   name=cloud.stem, rng=np.random.default_rng(seed))
+        if grasp_format is not GraspFormatName.json:
+            _write_grasps(result, grasp_format, pipeline.hand, out, json_output)
+            return
     payload = result.to_dict()
     if json_output:
         print_json(payload)
@@ -258,18 +287,47 @@ def predict_command(
     _print(payload)
 
 
-def _plane(text: str | None) -> Any:
-    from affordgrasp.geometry.plane import SupportPlane
+def _check_format(grasp_format: GraspFormatName, mode: str, *, out: Path | None, out_bag: Path | None) -> None:
+    """Refuse a --format the mode cannot give, before any model loads."""
+    if grasp_format is GraspFormatName.json:
+        if mode == "--cloud" and out is not None:  # the prediction's JSON is printed with --json
+            raise InputError("expected --out only with --batch, or with --cloud and --format moveit, graspnet or "
+                             "transforms, got it with --cloud and --format json")
+        return
+    if mode == "--batch":
+        raise InputError(f"expected --format json with --batch, got {grasp_format.value}")
+    if mode == "--bag" and (grasp_format is not GraspFormatName.moveit or out_bag is None):
+        raise InputError(f"expected --format json, or moveit with --out-bag, with --bag, got {grasp_format.value}"
+                         + ("" if out_bag is not None else " without --out-bag"))
+    if mode == "--cloud" and grasp_format in (GraspFormatName.graspnet, GraspFormatName.transforms) and out is None:
+        raise InputError(f"expected --out FILE.npy with --format {grasp_format.value}, got none")
 
-    if text is None:
-        return None
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != 4:
-        raise InputError(f"expected --plane as NX,NY,NZ,D (four numbers), got {text!r}")
-    return SupportPlane(normal=np.array(values[:3]), offset_m=values[3])
+
+def _write_grasps(result: Any, grasp_format: GraspFormatName, hand: Any, out: Path | None, json_output: bool) -> None:
+    """The grasps of ``result`` in ``grasp_format``: into --out (with a one-line summary), else printed as JSON."""
+    from affordgrasp.ros.grasp_formats import encode_grasps, export_grasps
+
+    value = export_grasps(result, grasp_format.value, hand=hand)
+    if out is None:
+        print_json(value)
+        return
+    atomic_write_bytes(out, encode_grasps(value, grasp_format.value))
+    count = len(value)
+    summary = {"grasps": count, "format": grasp_format.value, "out": str(out)}
+    if json_output:
+        print_json(summary)
+    else:
+        console.print(f"{count} grasps ({grasp_format.value}) -> {out}", markup=False, soft_wrap=True)
+
+
+def _check_paths(*, cloud: Path | None, image: Path | None, scene: Path | None, batch: Path | None,
+                 bag: Path | None, kb_path: Path | None, model: str, out: Path | None, out_bag: Path | None) -> None:
+    """Before any work: no output names an input, and --out can be written (the views are not
+    computed only to find that out at the end)."""
+    inputs = {"--cloud": cloud, "--image": image, "--scene": scene, "--batch": batch, "--bag": bag, "--kb": kb_path,
+              "--model": None if model in (SHIPPED, NO_MODEL) else Path(model)}
+    refuse_overwriting_inputs(inputs, {"--out": out, "--out-bag": out_bag}, replaced_whole=("--out-bag",))
+    check_output_file(out)
 
 
 def _print(payload: dict[str, Any]) -> None:
@@ -316,7 +374,7 @@ def _batch(spec: Any, run_on: Any, root: Path, out: Path | None, room: str | Non
             warn(f"{name}: {result.error}")
     if not lines:
         raise DatasetError(f"expected at least one view of {root} to be predicted, got none ({len(failed)} failed)")
-    if out is not None:
+    if out is not None:  # every view that was predicted, whatever happened to the others
         text = "".join(line + "\n" for line in lines).encode()
         atomic_write_bytes(out, text)
     summary = {"views": len(results), "predicted": len(lines), "failed": failed,
@@ -324,7 +382,10 @@ def _batch(spec: Any, run_on: Any, root: Path, out: Path | None, room: str | Non
     if json_output:
         print_json(summary)
     else:
-        console.print(f"{len(lines)} of {len(results)} views predicted" + (f" -> {out}" if out else ""))
+        console.print(f"{len(lines)} of {len(results)} views predicted" + (f" -> {out}" if out else "")
+                      + (f"; {len(failed)} failed (listed above)" if failed else ""), markup=False, soft_wrap=True)
+    if failed:
+        raise typer.Exit(EXIT_PARTIAL)
 
 
 def _out_bag_version(out_bag: Path, ros: RosVersion | None, storage: Storage | None) -> int:
@@ -337,12 +398,13 @@ def _out_bag_version(out_bag: Path, ros: RosVersion | None, storage: Storage | N
 
 def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None, out_bag: Path | None,
          ros_version: int | None, storage: str, room: str | None, viewpoint: np.ndarray, plane: Any,
-         up: np.ndarray | None, seed: int, json_output: bool) -> None:
+         up: np.ndarray | None, seed: int, json_output: bool, moveit: bool = False) -> None:
     from affordgrasp.ros.bags import read_bag, write_result_bag
     from affordgrasp.perception.sources import check_room
 
     check_room(pipeline.kb.schema, room)  # once, before any message is read
     observations = read_bag(bag, cloud_topic=cloud_topic, image_topic=image_topic)
+    tracker = pipeline.tracker(seed=seed)
     failed = []
     shown = 0
 
@@ -359,10 +421,11 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
         for observation in observations:
             warn_skipped()
             try:
-                result = pipeline.predict(observation.points_m, colors_rgb=observation.colors_rgb,
-                                          image=observation.image, room=room, viewpoint=viewpoint,
-                                          support_plane=plane, up=up, frame_id=observation.frame_id,
-                                          name=f"{bag.name}:{observation.index}", rng=np.random.default_rng(seed))
+                # Consecutive messages show the same object: each starts from the previous result.
+                result = tracker.update(observation.points_m, colors_rgb=observation.colors_rgb,
+                                        image=observation.image, room=room, viewpoint=viewpoint,
+                                        support_plane=plane, up=up, frame_id=observation.frame_id,
+                                        name=f"{bag.name}:{observation.index}")
             except AffordGraspError as exc:
                 failed.append(observation.index)
                 warn(f"{cloud_topic} message {observation.index}: {exc}")
@@ -381,7 +444,7 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
     else:
         with writing(out_bag):
             predicted = write_result_bag(out_bag, predictions(), ros_version=ros_version, storage=storage,
-                                         hand=pipeline.hand)
+                                         hand=pipeline.hand, moveit=moveit)
     cloud_skips = sum(s.topic == cloud_topic for s in observations.skipped)
     summary = (f"{predicted} of {observations.messages} messages predicted ({cloud_skips} skipped, {len(failed)} failed"
                + (f", {len(observations.skipped) - cloud_skips} images skipped" if image_topic else "") + ")"

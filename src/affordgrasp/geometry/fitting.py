@@ -27,6 +27,9 @@ Robustness, all batched in numpy:
   (towards the camera), points beside the observed silhouette (the camera saw past the object
   there), and points below the support plane (nothing lies under the table).
 
+**Warm starts.** The next frame of a tracked object starts from the last model alone
+(``fit(warm_start=...)``): no starts to screen, a few hundred points, one short EM round.
+
 This module holds the public estimator; the batched state is in ``_states``, the residuals
 and Jacobians in ``_residuals``, the solver in ``_lm``, the starts and free-space points in
 ``_starts`` and the EM rounds in ``_em``.
@@ -42,9 +45,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from affordgrasp.errors import FitError, InputError, UnitsError
-from affordgrasp.geometry._em import em_fit
+from affordgrasp.geometry._em import EMResult, em_fit
 from affordgrasp.geometry._residuals import distances
 from affordgrasp.geometry._starts import dense_points, free_space_points, initial_states
+from affordgrasp.geometry._states import States
 from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.geometry.superquadric import Superquadric
 from affordgrasp._checks import MAX_EXTENT_M, check_cloud
@@ -122,6 +126,15 @@ class FitOptions:
     free_space_margin
         Each EM round only watches the free-space points with ``F^e1`` below this value for
         some start (the others are far outside and cannot be reached within one round).
+    warm_points, warm_rounds, warm_iterations
+        A fit warm-started from an earlier model (``SuperquadricFitter.fit(warm_start=...)``,
+        the next frame of the same object): the most points it uses, its EM rounds and the LM
+        iteration cap of each. There are no starts to screen and the model is already close,
+        so a few hundred points suffice; a second round (its weights from the first round's
+        noise model, the visibility check joining in) matters more than longer rounds (on a
+        rendered 40-frame sequence of the built-in cereal box, median IoU with a cold fit of
+        the frame 0.944 with 2 rounds of 5 iterations on 400 points, against 0.906 with one of
+        8 on 600, and 0.906 with one of 20).
     min_points
         Fewest points a fit accepts.
     max_extent_m
@@ -157,6 +170,9 @@ class FitOptions:
     support_weight: float = 1.0
     visibility_weight: float = 1.0
     visibility_spacings: float = 2.0
+    warm_points: int = 400
+    warm_rounds: int = 2
+    warm_iterations: int = 5
     max_extent_m: float = MAX_EXTENT_M
 
     def __post_init__(self) -> None:
@@ -164,10 +180,11 @@ class FitOptions:
             raise InputError(
                 f"expected refine_distance 'auto', 'algebraic' or 'euclidean', got {self.refine_distance!r}"
             )
-        for name in ("screen_points", "fit_points", "refine_starts", "min_points", "free_space_budget"):
+        for name in ("screen_points", "fit_points", "refine_starts", "min_points", "free_space_budget", "warm_points"):
             if getattr(self, name) < 1:
                 raise InputError(f"expected {name} >= 1, got {getattr(self, name)}")
-        for name in ("screen_iterations", "max_iterations", "em_rounds", "noise_iterations", "silhouette_points", "silhouette_layers"):
+        for name in ("screen_iterations", "max_iterations", "em_rounds", "noise_iterations", "silhouette_points",
+                     "silhouette_layers", "warm_rounds", "warm_iterations"):
             if getattr(self, name) < 1:
                 raise InputError(f"expected {name} >= 1, got {getattr(self, name)}")
         for name in ("free_space_weight", "support_weight", "free_space_offset", "silhouette_offset", "em_tolerance"):
@@ -232,6 +249,7 @@ class SuperquadricFitter:
         *,
         viewpoint_m: ArrayLike | None = None,
         support_plane: SupportPlane | None = None,
+        warm_start: Superquadric | None = None,
     ) -> SuperquadricFitter:
         """Fit to ``points_m``; the result is ``self.superquadric_``.
 
@@ -244,6 +262,11 @@ class SuperquadricFitter:
         support_plane
             The :class:`~affordgrasp.geometry.plane.SupportPlane` the object rests on, in the
             cloud frame (its normal points towards the object), or None.
+        warm_start
+            A model of the same object in the same frame, close to this cloud's (the previous
+            frame's fit): it is the only start, refined by ``warm_rounds`` EM rounds of at most
+            ``warm_iterations`` LM iterations, with no screening. Whether it still fits is the
+            caller's to judge (``residual_m``, ``inliers``).
         """
         start_time = time.perf_counter()
         opts = self.options
@@ -262,14 +285,23 @@ class SuperquadricFitter:
             if distance == 0.0 or np.min((points - viewpoint) @ view) <= 0.0:
                 raise InputError(
                     "expected the viewpoint outside the cloud, looking at it (every point in front "
-                    f"of the camera), got a viewpoint {distance:.3g} m from the centroid with points beside or behind it"
+                    f"of the camera), got a viewpoint {distance:.3g} m from the centroid with points beside or behind it; "
+                    "for a cloud in a table or robot base frame, give the camera centre in the cloud's frame "
+                    "(--viewpoint X,Y,Z; viewpoint in Python); for a cloud fused from several views that covers "
+                    "the whole object, give --complete (complete=True)"
                 )
         if support_plane is not None and not isinstance(support_plane, SupportPlane):
             raise InputError(f"expected support_plane as a SupportPlane or None, got {support_plane!r}")
+        if warm_start is not None and not isinstance(warm_start, Superquadric):
+            raise InputError(f"expected warm_start as a Superquadric or None, got {type(warm_start).__name__}")
         rng = self.rng if self.rng is not None else np.random.default_rng(0)
 
-        fit_idx = _subset(points.shape[0], opts.fit_points, rng)
+        fit_idx = _subset(points.shape[0], opts.fit_points if warm_start is None else opts.warm_points, rng)
         data = points[fit_idx]
+        euclidean = opts.refine_distance == "euclidean" or (opts.refine_distance == "auto" and viewpoint is None)
+        if warm_start is not None:
+            refined = self._warm(warm_start, data, viewpoint, support_plane, extent, euclidean, rng)
+            return self._finish(refined, points, euclidean, refined.iterations, start_time)
         # Surface points crowd on a 2-D sheet, outliers scatter through the volume: their
         # neighbour distances tell them apart before any model exists.
         dense = dense_points(data, opts)
@@ -304,7 +336,6 @@ class SuperquadricFitter:
         front = None if viewpoint is None else data[sure][_subset(int(sure.sum()), opts.free_space_budget, rng)]
         constraints = free_space_points(data[sure], viewpoint, support_plane, extent, opts, front_of=front)
         constraints = constraints[_subset(constraints.shape[0], 2 * opts.free_space_budget, rng)]
-        euclidean = opts.refine_distance == "euclidean" or (opts.refine_distance == "auto" and viewpoint is None)
         refined = em_fit(
             starts.take(top), data, constraints, opts.em_rounds, opts.max_iterations,
             euclidean, extent, opts, initial_weights=dense.astype(np.float64), plane=support_plane,
@@ -312,8 +343,43 @@ class SuperquadricFitter:
             # The screen's damping suits the refinement if both measure eq. 3.3.
             damping=None if euclidean else screened.damping[top],
         )
+        return self._finish(refined, points, euclidean, total_iters + refined.iterations, start_time)
+
+    def _warm(
+        self, warm_start: Superquadric, data: NDArray[np.float64], viewpoint: NDArray[np.float64] | None,
+        support_plane: SupportPlane | None, extent: float, euclidean: bool, rng: np.random.Generator,
+    ) -> EMResult:
+        """One start, the earlier model, refined on ``data`` as the cold fit refines its best start."""
+        opts = self.options
+        states = States(
+            scale=np.asarray(warm_start.scale, dtype=np.float64).reshape(1, 3).copy(),
+            exps=np.asarray(warm_start.exponents, dtype=np.float64).reshape(1, 2).copy(),
+            t=np.asarray(warm_start.translation, dtype=np.float64).reshape(1, 3).copy(),
+            rot=np.asarray(warm_start.rotation, dtype=np.float64).reshape(1, 3, 3).copy(),
+        )
+        # The points the earlier model already explains give the free space, as the screened
+        # start's do in a cold fit (in front of an outlier is not free).
+        distance = distances(states, data)[0]
+        sigma = max(1.4826 * float(np.median(np.abs(distance))), opts.sigma_floor * extent)
+        sure = np.abs(distance) <= opts.inlier_sigmas * sigma
+        if sure.sum() < opts.min_points:
+            sure = np.ones(data.shape[0], dtype=bool)
+        budget = max(1, opts.free_space_budget * data.shape[0] // opts.fit_points)  # as dense as a cold fit's
+        front = None if viewpoint is None else data[sure][_subset(int(sure.sum()), budget, rng)]
+        constraints = free_space_points(data[sure], viewpoint, support_plane, extent, opts, front_of=front)
+        constraints = constraints[_subset(constraints.shape[0], 2 * budget, rng)]
+        return em_fit(
+            states, data, constraints, opts.warm_rounds, opts.warm_iterations, euclidean, extent, opts,
+            plane=support_plane,
+            seen_from=None if viewpoint is None or opts.visibility_weight == 0 else (data[sure], viewpoint),
+        )
+
+    def _finish(
+        self, refined: EMResult, points: NDArray[np.float64], euclidean: bool, total_iters: int, start_time: float,
+    ) -> SuperquadricFitter:
+        """Keep the best refined state and measure it on every point: ``self.superquadric_``."""
+        opts = self.options
         states, cost, sigma, score = refined.states, refined.cost, refined.sigma, refined.score
-        total_iters += refined.iterations
         finite = np.isfinite(score) & np.all(np.isfinite(states.scale), axis=1) & np.all(np.isfinite(states.t), axis=1)
         if not finite.any():
             raise FitError("the fit diverged: no start reached a finite model")
@@ -349,10 +415,12 @@ def fit_superquadric(
     *,
     options: FitOptions | None = None,
     rng: np.random.Generator | None = None,
+    warm_start: Superquadric | None = None,
 ) -> SuperquadricFit:
     """Fit a superquadric to one object's (n, 3) cloud in metres; see :class:`SuperquadricFitter`."""
     fitter = SuperquadricFitter(options=options, rng=rng)
-    return fitter.fit(points_m, viewpoint_m=viewpoint_m, support_plane=support_plane).superquadric_
+    return fitter.fit(points_m, viewpoint_m=viewpoint_m, support_plane=support_plane,
+                      warm_start=warm_start).superquadric_
 
 
 def _subset(n: int, budget: int, rng: np.random.Generator) -> NDArray[np.int64]:

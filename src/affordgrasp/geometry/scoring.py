@@ -48,7 +48,9 @@ class ScoringOptions:
     * clearance: the region centroid's height above the support over ``clearance_m``, at
       most 1 -- a hand cannot close its fingers under a candle standing on a table (thesis
       table 5.3); 1 without a support plane;
-    * opening: 1 when the hand's opening fits the object there, ``infeasible_factor`` if not.
+    * opening: 1 when the hand can close there -- its opening fits the object, and its body
+      and fingers clear the object and the support from the pre-grasp pose on
+      (``GraspPose.feasible``, :mod:`affordgrasp.geometry.poses`) -- ``infeasible_factor`` if not.
 
     Attributes
     ----------
@@ -56,7 +58,9 @@ class ScoringOptions:
         Height above the support from which a grasp is unhindered, metres (about two finger
         widths of the iCub hand, whose fingers are 13 mm across).
     infeasible_factor : float
-        Score factor of a region whose width the hand cannot span.
+        Score factor of a region where the hand cannot close (too wide, or the hand would run
+        into the object or the support). Small: such a grasp fails whatever its density, so it
+        comes after every feasible one unless it is some fifty times denser.
     contain_affordance : str
         The affordance whose objects are grasped on the central band (thesis: to contain); a
         caller that finds it holds for the object passes ``contain=True`` to
@@ -64,7 +68,7 @@ class ScoringOptions:
     """
 
     clearance_m: float = 0.025
-    infeasible_factor: float = 0.25
+    infeasible_factor: float = 0.02
     contain_affordance: str = "to_contain"
 
     def __post_init__(self) -> None:
@@ -140,11 +144,12 @@ class ConstrainedGrasps:
 
 
 def _region_poses(regions: Sequence[GraspRegion], superquadric: Superquadric, hand: HandProfile,
-                  plane: SupportPlane | None, frame_id: str, pose_options: PoseOptions) -> tuple[GraspPose, ...]:
+                  plane: SupportPlane | None, frame_id: str, cloud_m: NDArray[np.float64],
+                  pose_options: PoseOptions) -> tuple[GraspPose, ...]:
     if not regions:
         return ()
     return tuple(hand_poses(np.array([r.anchor_m for r in regions]), superquadric, hand, frame_id=frame_id,
-                            support_plane=plane, options=pose_options))
+                            support_plane=plane, cloud_m=cloud_m, options=pose_options))
 
 
 def _ranked(regions: Sequence[GraspRegion], poses: Sequence[GraspPose], slab_of: NDArray[np.int64],
@@ -167,7 +172,8 @@ def _ranked(regions: Sequence[GraspRegion], poses: Sequence[GraspPose], slab_of:
 
 def constrained_grasps(candidates: GraspCandidates, superquadric: Superquadric, hand: HandProfile, *,
                        contain: bool, support_plane: SupportPlane | None = None, up: ArrayLike | None = None,
-                       frame_id: str = "cloud", region_options: RegionOptions = RegionOptions(),
+                       frame_id: str = "cloud", cloud_m: ArrayLike | None = None,
+                       region_options: RegionOptions = RegionOptions(),
                        slab_options: SlabOptions = SlabOptions(), pose_options: PoseOptions = PoseOptions(),
                        scoring: ScoringOptions = ScoringOptions()) -> ConstrainedGrasps:
     """Regions before the affordance constraint (dense regions, ranked by density) and after it
@@ -193,6 +199,10 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: Superquadric, 
         support plane (see :func:`~affordgrasp.geometry.slabs.vertical_axis`).
     frame_id
         Name of the cloud frame, copied into the poses.
+    cloud_m
+        (n, 3) metres, cloud frame: the object's points the hand must not run into (e.g. the
+        observed cloud); None for the candidates' points (the model's surface samples and the
+        observed points on it).
     """
     if support_plane is None and up is None:
         logger.warning("no support plane and no 'up' direction: the slabs follow the superquadric's z axis")
@@ -217,7 +227,8 @@ def constrained_grasps(candidates: GraspCandidates, superquadric: Superquadric, 
             reason = (f"to contain: no dense spot on the central slabs {band[0]}-{band[-1]}, "
                       "so every candidate there was allowed")
     # One call poses both lists: its cost is mostly per call, not per region.
-    poses = _region_poses(dense + regions, superquadric, hand, support_plane, frame_id, pose_options)
+    obstacles = candidates.points_m if cloud_m is None else np.asarray(cloud_m, dtype=np.float64)
+    poses = _region_poses(dense + regions, superquadric, hand, support_plane, frame_id, obstacles, pose_options)
     dense_poses, poses = poses[: len(dense)], poses[len(dense):]
     # The thesis's regions: ranked by density alone, the other factors reported but not applied.
     before = _ranked(dense, dense_poses, slab_of, every, support_plane,

@@ -12,8 +12,10 @@ The cloud's frame is kept throughout: poses come out in it, named by ``frame_id`
 from __future__ import annotations
 
 import logging
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
@@ -26,7 +28,7 @@ from affordgrasp.geometry.fitting import FitOptions, SuperquadricFit, fit_superq
 from affordgrasp.geometry.hand import HandProfile, load_hand
 from affordgrasp.geometry.poses import GraspPose, PoseOptions, hand_poses
 from affordgrasp.geometry.regions import GraspRegion, RegionOptions, find_regions
-from affordgrasp.geometry.scoring import ScoringOptions, constrained_grasps
+from affordgrasp.geometry.scoring import ConstrainedGrasps, ScoringOptions, constrained_grasps
 from affordgrasp.geometry.slabs import SlabOptions
 from affordgrasp.geometry.triangulation import CandidateOptions, GraspCandidates, grasp_candidates
 from affordgrasp.errors import DegenerateCloudError, InputError
@@ -34,14 +36,16 @@ from affordgrasp._checks import check_cloud
 from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.preprocess import Preprocessed, PreprocessOptions, preprocess
 from affordgrasp.knowledge.kb import KnowledgeBase
-from affordgrasp.perception.backbone import Backbone
+from affordgrasp.perception.backbone import Backbone, BackboneOutput
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
-from affordgrasp.pipeline.result import PredictionResult
+from affordgrasp.pipeline.result import PredictionResult, TrackingInfo
 
 if TYPE_CHECKING:  # the heads import scikit-learn, which costs a second at start-up
     from affordgrasp.perception.heads import AttributeModel
+    from affordgrasp.pipeline.tracking import TrackOptions, Tracker
 
-__all__ = ["FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "fit_cloud", "plan_grasps"]
+__all__ = ["FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PreparedCloud", "fit_cloud", "plan_grasps",
+           "prepare_cloud"]
 
 logger = logging.getLogger(__name__)
 
@@ -161,7 +165,43 @@ def fit_cloud(
     the whole object (fused views, a scan), so no side of it is unseen. The support plane
     (given in metres, or else found by pre-processing) constrains the fit.
     """
-    timings: dict[str, float] = {}
+    prepared = prepare_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,
+                             support_plane=support_plane, preprocess_options=preprocess_options,
+                             fit_options=fit_options, rng=rng)
+    model = fit_superquadric(prepared.points_m, viewpoint_m=prepared.viewpoint_m, support_plane=prepared.support_plane,
+                             options=fit_options, rng=rng)
+    return prepared.with_fit(model)
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedCloud:
+    """A cloud ready to fit: the points (metres), the camera centre (None for a complete
+    cloud), the support plane and the pre-processing report (None when skipped)."""
+
+    points_m: NDArray[np.float64]
+    preprocessed: Preprocessed | None
+    viewpoint_m: NDArray[np.float64] | None
+    support_plane: SupportPlane | None
+    preprocess_s: float
+
+    def with_fit(self, model: SuperquadricFit) -> FittedCloud:
+        """The :class:`FittedCloud` of this cloud and its ``model``."""
+        timings = MappingProxyType({"preprocess": self.preprocess_s, "fit": model.time_s})
+        return FittedCloud(self.points_m, self.preprocessed, model, self.viewpoint_m, self.support_plane, timings)
+
+
+def prepare_cloud(
+    points: ArrayLike,
+    *,
+    colors_rgb: ArrayLike | None = None,
+    viewpoint: ArrayLike | None = None,
+    complete: bool = False,
+    support_plane: SupportPlane | None = None,
+    preprocess_options: PreprocessOptions | None = PreprocessOptions(),
+    fit_options: FitOptions | None = None,
+    rng: np.random.Generator,
+) -> PreparedCloud:
+    """The pre-processing half of :func:`fit_cloud` (arguments as there)."""
     start = time.perf_counter()
     if preprocess_options is None:
         prepared = None
@@ -174,11 +214,8 @@ def fit_cloud(
         )
         points_m, viewpoint_m = prepared.points_m, prepared.viewpoint_m
         support_plane = prepared.support_plane
-    timings["preprocess"] = time.perf_counter() - start
-    used_viewpoint = None if complete else viewpoint_m
-    model = fit_superquadric(points_m, viewpoint_m=used_viewpoint, support_plane=support_plane, options=fit_options, rng=rng)
-    timings["fit"] = model.time_s
-    return FittedCloud(points_m, prepared, model, used_viewpoint, support_plane, MappingProxyType(timings))
+    return PreparedCloud(points_m, prepared, None if complete else viewpoint_m, support_plane,
+                         time.perf_counter() - start)
 
 
 def plan_grasps(
@@ -240,7 +277,10 @@ def _pipeline_fit() -> FitOptions:
 @dataclass(frozen=True)
 class PipelineOptions:
     """Settings of every stage; ``reasoner`` is the knowledge base's (``"bayes"`` or ``"tree"``),
-    ``cues`` the measures of the pre-processed cloud (:mod:`affordgrasp.geometry.cues`)."""
+    ``cues`` the measures of the pre-processed cloud (:mod:`affordgrasp.geometry.cues`).
+    With ``concurrent_features`` the crop's image features are computed in a thread while the
+    cloud is pre-processed and fitted (the backbone's runtime releases the GIL, so a second
+    core runs it beside the fit)."""
 
     preprocess: PreprocessOptions = field(default_factory=_pipeline_preprocess)
     fit: FitOptions | None = field(default_factory=_pipeline_fit)
@@ -252,6 +292,7 @@ class PipelineOptions:
     perception: PerceptionOptions = field(default_factory=PerceptionOptions)
     reasoner: str = "bayes"
     cues: CueOptions = field(default_factory=CueOptions)
+    concurrent_features: bool = True
 
 
 class Pipeline:
@@ -324,6 +365,7 @@ class Pipeline:
         rng = np.random.default_rng(0) if rng is None else rng
         start = time.perf_counter()
         self.perceiver.check_inputs(image=image, scene=scene, room=room)  # fail before any work
+        perceiver = self._prefetching(image)
         fitted = fit_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,
                            support_plane=support_plane, preprocess_options=self.options.preprocess,
                            fit_options=self.options.fit, rng=rng)
@@ -335,7 +377,25 @@ class Pipeline:
         cues = self._measure(fitted, up)
         timings["cues"] = time.perf_counter() - clock
         return self._conclude(fitted, candidates, timings, start, image=image, scene=scene, room=room, up=up,
-                              frame_id=frame_id, name=name, cues=cues)
+                              frame_id=frame_id, name=name, cues=cues, perceiver=perceiver)
+
+    def _prefetching(self, image: NDArray[np.uint8] | None) -> AttributePerceiver | None:
+        """A perceiver whose backbone output for ``image`` is already being computed in a thread
+        (None when there is no crop, no backbone, or ``options.concurrent_features`` is off)."""
+        backbone = self.perceiver.backbone
+        if image is None or backbone is None or not self.options.concurrent_features:
+            return None
+        future = feature_pool().submit(backbone, [image])
+        base = self.perceiver
+        return AttributePerceiver(base.schema, model=base.model, backbone=_Prefetched(backbone, image, future),
+                                  options=base.options)
+
+    def tracker(self, *, options: TrackOptions | None = None, seed: int = 0) -> Tracker:
+        """A :class:`~affordgrasp.pipeline.tracking.Tracker` running this pipeline over a sequence
+        of frames, each starting from the previous frame's result."""
+        from affordgrasp.pipeline.tracking import TrackOptions, Tracker
+
+        return Tracker(self, options=TrackOptions() if options is None else options, seed=seed)
 
     def _measure(self, fitted: FittedCloud, up: ArrayLike | None) -> CloudCues | None:
         """The measures of the pre-processed cloud, or None (logged) when it has too few points."""
@@ -366,13 +426,17 @@ class Pipeline:
 
     def _conclude(self, fitted: FittedCloud, candidates: GraspCandidates, timings: dict[str, float], start: float, *,
                   image: NDArray[np.uint8] | None, scene: NDArray[np.uint8] | None, room: str | None,
-                  up: ArrayLike | None, frame_id: str, name: str, cues: CloudCues | None = None) -> PredictionResult:
+                  up: ArrayLike | None, frame_id: str, name: str, cues: CloudCues | None = None,
+                  perceiver: AttributePerceiver | None = None,
+                  carried: Callable[[bool], ConstrainedGrasps | None] | None = None,
+                  tracking: TrackingInfo | None = None) -> PredictionResult:
         """Perception, reasoning and constrained grasps on a fit (and the measures of its cloud,
-        ``cues``); ``start`` is the run's clock start."""
+        ``cues``); ``start`` is the run's clock start. ``perceiver`` stands in for the pipeline's;
+        ``carried(contain)`` gives grasps found before for the same ``contain``, or None to find them."""
         clock = time.perf_counter()
-        observation = self.perceiver.perceive(image=image, superquadric=fitted.superquadric,
-                                              residual_m=fitted.superquadric.residual_m, scene=scene, room=room,
-                                              name=name, cues=cues)
+        observation = (perceiver or self.perceiver).perceive(
+            image=image, superquadric=fitted.superquadric, residual_m=fitted.superquadric.residual_m, scene=scene,
+            room=room, name=name, cues=cues)
         timings["perception"] = time.perf_counter() - clock
         clock = time.perf_counter()
         prediction = self.kb.predict(observation, reasoner=self.options.reasoner)
@@ -380,11 +444,39 @@ class Pipeline:
         clock = time.perf_counter()
         scoring = self.options.scoring
         contain = scoring.contain_affordance in prediction.holds
-        grasps = constrained_grasps(candidates, fitted.superquadric, self.hand, contain=contain,
-                                    support_plane=fitted.support_plane, up=up, frame_id=frame_id,
-                                    region_options=self.options.regions, slab_options=self.options.slabs,
-                                    pose_options=self.options.poses, scoring=scoring)
+        grasps = None if carried is None else carried(contain)
+        if grasps is None:
+            grasps = constrained_grasps(candidates, fitted.superquadric, self.hand, contain=contain,
+                                        support_plane=fitted.support_plane, up=up, frame_id=frame_id,
+                                        region_options=self.options.regions, slab_options=self.options.slabs,
+                                        pose_options=self.options.poses, scoring=scoring)
         timings["regions"] = time.perf_counter() - clock
         timings["total"] = time.perf_counter() - start
         return PredictionResult(name, frame_id, fitted, candidates, observation, prediction, grasps,
-                                MappingProxyType(timings), cues=cues)
+                                MappingProxyType(timings), cues=cues, tracking=tracking)
+
+
+class _Prefetched:
+    """A backbone whose output for one image is a future's; other images go to the backbone."""
+
+    def __init__(self, backbone: Backbone, image: NDArray[np.uint8], future: Future[BackboneOutput]) -> None:
+        self.backbone, self.image, self.future = backbone, image, future
+        self.name, self.feature_dim = backbone.name, backbone.feature_dim
+        self.has_imagenet_head = backbone.has_imagenet_head
+
+    def __call__(self, images: Sequence[NDArray[np.uint8]]) -> BackboneOutput:
+        if len(images) == 1 and images[0] is self.image:
+            return self.future.result()
+        return self.backbone(images)
+
+
+_POOL: list[ThreadPoolExecutor] = []
+_POOL_LOCK = threading.Lock()
+
+
+def feature_pool() -> ThreadPoolExecutor:
+    """The threads image features are computed in, started on first use."""
+    with _POOL_LOCK:
+        if not _POOL:
+            _POOL.append(ThreadPoolExecutor(max_workers=2, thread_name_prefix="affordgrasp-features"))
+        return _POOL[0]

@@ -27,9 +27,11 @@ from affordgrasp.geometry.hand import HandProfile, load_hand
 from affordgrasp.io.files import make_dirs
 from affordgrasp.pipeline.result import PredictionResult
 from affordgrasp.ros._bag_reader import BagObservation, describe_error
+from affordgrasp.ros.grasp_formats import GraspExportOptions, GraspFormat, export_grasps
 from affordgrasp.ros.messages import MarkerOptions, marker_array_dict, pose_stamped_dicts
+from affordgrasp.ros.moveit_types import GRASP_TYPE, MOVEIT_GRASPS_TOPIC, register_moveit_types
 
-__all__ = ["GRASPS_TOPIC", "MARKERS_TOPIC", "write_result_bag"]
+__all__ = ["GRASPS_TOPIC", "MARKERS_TOPIC", "MOVEIT_GRASPS_TOPIC", "write_result_bag"]
 
 logger = logging.getLogger(__name__)
 
@@ -116,14 +118,19 @@ def _replace(built: Path, path: Path, scratch: Path) -> None:
 
 def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObservation, PredictionResult]], *,
                      ros_version: Literal[1, 2], storage: Literal["sqlite3", "mcap"] = "sqlite3",
-                     hand: HandProfile | str = "icub", marker_options: MarkerOptions = MarkerOptions()) -> int:
+                     hand: HandProfile | str = "icub", marker_options: MarkerOptions = MarkerOptions(),
+                     moveit: bool = False, grasp_options: GraspExportOptions = GraspExportOptions()) -> int:
     """Write the predictions of a bag's messages as a new bag; return the number of messages written for.
 
     Per item ``(observation, result)``, in the order given: every region's pose after the
     affordance constraint, best first, as ``geometry_msgs/msg/PoseStamped`` on
     :data:`GRASPS_TOPIC`, and one ``visualization_msgs/msg/MarkerArray`` on
     :data:`MARKERS_TOPIC` (see :func:`affordgrasp.ros.marker_array_dict`; ``hand`` is the
-    profile the predictions were made with). Headers carry the observation's stamp and frame;
+    profile the predictions were made with). With ``moveit``, also every region's
+    ``moveit_msgs/msg/Grasp`` on :data:`MOVEIT_GRASPS_TOPIC`, best first (see
+    :func:`affordgrasp.ros.grasp_formats.export_grasps`, with ``grasp_options``; read such bags
+    with a typestore of :func:`affordgrasp.ros.moveit_types.moveit_typestore`). Headers carry the
+    observation's stamp and frame;
     messages are recorded at the observation's log time, so the result plays in step with the
     input bag.
 
@@ -149,6 +156,8 @@ def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObse
     _prepare_target(path, ros_version)
     profile = hand if isinstance(hand, HandProfile) else load_hand(hand)  # read once, not per message
     typestore = get_typestore(Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
+    if moveit:
+        register_moveit_types(typestore)
     serialize = typestore.serialize_ros1 if ros_version == 1 else typestore.serialize_cdr
     scratch = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
     make_dirs(scratch, exist_ok=False)
@@ -160,6 +169,7 @@ def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObse
         with writer:
             grasps = writer.add_connection(GRASPS_TOPIC, _POSE_TYPE, typestore=typestore)
             markers = writer.add_connection(MARKERS_TOPIC, _MARKERS_TYPE, typestore=typestore)
+            moveit_grasps = writer.add_connection(MOVEIT_GRASPS_TOPIC, GRASP_TYPE, typestore=typestore) if moveit else None
             for observation, result in items:
                 for pose in pose_stamped_dicts(result, stamp_ns=observation.stamp_ns, frame_id=observation.frame_id):
                     writer.write(grasps, observation.log_time_ns,
@@ -168,6 +178,11 @@ def write_result_bag(path: str | os.PathLike[str], items: Iterable[tuple[BagObse
                                           hand=profile, options=marker_options)
                 writer.write(markers, observation.log_time_ns,
                              serialize(_to_message(typestore, _MARKERS_TYPE, array), _MARKERS_TYPE))
+                if moveit_grasps is not None:
+                    for grasp in export_grasps(result, GraspFormat.moveit, hand=profile, stamp_ns=observation.stamp_ns,
+                                               frame_id=observation.frame_id, options=grasp_options):
+                        writer.write(moveit_grasps, observation.log_time_ns,
+                                     serialize(_to_message(typestore, GRASP_TYPE, grasp), GRASP_TYPE))
                 written += 1
         _replace(built, path, scratch)
     except (OSError, Writer1Error, Writer2Error, SerdeError, TypesysError) as exc:
