@@ -11,7 +11,8 @@ from affordgrasp.datasets._assets import catalogue
 from affordgrasp.datasets.builtin import BuiltinDataset, build_builtin
 from affordgrasp.datasets.labelled import FORMATS, LabelledImage, labelled_images, washington_attributes
 from affordgrasp.errors import DatasetError, UnknownLabelError
-from affordgrasp.knowledge.schema import default_schema
+from affordgrasp.knowledge.schema import builtin_schema, default_schema
+from affordgrasp.perception.imagenet import MEANING_OF_AFFORDANCE
 from tests.datasets.fixtures import write_mit67, write_washington
 
 # The 51 categories of the Washington RGB-D Object data set (Lai et al. 2011).
@@ -136,11 +137,14 @@ def test_builtin_views_carry_their_objects_annotation(tiny: BuiltinDataset) -> N
     for image, view in zip(result.images, tiny.views):
         a = view.annotation
         assert dict(image.labels) == {"shape": a.shape, "texture": a.texture, "category": a.category,
-                                      "environment": a.environments[0]}
+                                      "environment": a.environments[0],
+                                      "meaning": MEANING_OF_AFFORDANCE[a.affordances[0]]}
+        assert image.mask_path == view.mask_path and image.load_mask().shape == image.load_rgb().shape[:2]
         assert image.group == view.object_name and image.split == a.split
         np.testing.assert_array_equal(_assert_rgb(image), view.load_rgb())
     assert {i.group: i.split for i in result.images} == {"mug": "train", "lemon": "test"}
-    assert set(result.images[0].labels) <= set(default_schema().attribute_names)
+    assert set(result.images[0].labels) - {"meaning"} <= set(default_schema().attribute_names)
+    assert set(result.images[0].labels) <= set(builtin_schema("affordgrasp").attribute_names)
 
 
 def test_washington_frames_are_labelled_by_category(tmp_path: Path) -> None:
@@ -155,7 +159,8 @@ def test_washington_frames_are_labelled_by_category(tmp_path: Path) -> None:
         w = by_name[image.image_path.name]
         row = table[w.category]
         assert dict(image.labels) == {"shape": row["shape"], "texture": row["texture"],
-                                      "category": row["category"], "environment": row["environment_1"]}
+                                      "category": row["category"], "environment": row["environment_1"],
+                                      "meaning": MEANING_OF_AFFORDANCE[row["affordances"].split(";")[0]]}
         assert image.group == f"{w.category}_{w.instance}" and image.split is None
         np.testing.assert_array_equal(_assert_rgb(image), w.rgb)
     assert {i.group for i in result.images} == {"apple_1", "apple_2", "coffee_mug_1", "coffee_mug_2"}

@@ -248,3 +248,33 @@ def test_protocol_validates_its_settings_and_inputs():
         TuningGrid(label_free_weight=(1.0, -1.0))
     with pytest.raises(DatasetError, match="one image, feature row"):
         _protocol().evaluate(data.items, data.images[:-1], data.features, data.probs, data.fits)
+
+
+def test_augmented_copies_of_a_held_out_view_never_reach_its_fold(monkeypatch):
+    data = synthetic_set()
+    rng = np.random.default_rng(3)
+    sources = np.repeat(np.arange(len(data.items)), 2)
+    copies = data.features[sources] + rng.normal(0.0, 0.05, size=(len(sources), data.features.shape[1]))
+    record = _Provenance(data, monkeypatch)
+    sizes = []
+    real_train = head_folds.train_attribute_model
+
+    def counting(schema, images, features, **kwargs):
+        sizes.append((len(images), frozenset(i.group for i in images)))
+        return real_train(schema, images, features, **kwargs)
+
+    monkeypatch.setattr(head_folds, "train_attribute_model", counting)
+    result = _protocol().evaluate(*data.arguments(), augmented=(copies, sources))
+    assert [f.held_out for f in result.folds] == NAMES
+    # Each model trains on its objects' views and their two copies each, and no other copy.
+    for n, groups in sizes:
+        assert n == 3 * sum(VIEWS for name in NAMES if name in groups)
+    # The provenance checks (heads, posteriors, knowledge bases) all ran and held.
+    assert record.applications > 0
+
+
+def test_augmented_copies_must_name_a_view():
+    data = synthetic_set()
+    bad = (data.features[:2], np.array([0, len(data.items)]))
+    with pytest.raises(DatasetError, match="augmented features"):
+        _protocol().evaluate(*data.arguments(), augmented=bad)

@@ -102,3 +102,32 @@ def test_the_builder_refuses_what_it_cannot_learn_from():
         ShippedOptions(folds=1)
     with pytest.raises(InputError, match="seed"):
         ShippedOptions(seed=-1)
+
+
+def test_augmented_copies_train_only_the_heads_of_their_own_views(monkeypatch):
+    from affordgrasp.evaluation import shipped
+
+    views = _views()
+    sources = np.repeat(np.arange(len(views)), 2)
+    copies = np.vstack([views[i].features for i in sources]) + 0.01
+    fits = []
+    real = shipped.train_attribute_model
+
+    def recording(schema, images, features, **kwargs):
+        fits.append((len(images), [image.group for image in images]))
+        return real(schema, images, features, **kwargs)
+
+    monkeypatch.setattr(shipped, "train_attribute_model", recording)
+    model, _ = train_shipped(SCHEMA, views, backbone_name="test-backbone/v1", options=ShippedOptions(folds=3),
+                             augmented=(copies, sources))
+    every = {v.group for v in views}
+    *folds, final = fits
+    assert final[0] == 3 * len(views) and set(final[1]) == every
+    for n, groups in folds:
+        # A fold's heads learn from its own objects' views and their two copies each, nothing else.
+        own = set(groups)
+        assert own < every and n == 3 * sum(v.group in own for v in views)
+    with pytest.raises(DatasetError, match="augmented features"):
+        train_shipped(SCHEMA, views, backbone_name="b", augmented=(copies[:, :3], sources))
+    with pytest.raises(InputError, match="augment"):
+        ShippedOptions(augment=-1)

@@ -19,6 +19,7 @@ from affordgrasp.cli._common import (
     executor,
     output_folder,
     print_json,
+    refuse_overwriting_inputs,
     progress_bar,
     reported_errors,
     schema,
@@ -37,6 +38,7 @@ from affordgrasp.cli._options import (
 )
 from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import InputError
+from affordgrasp.perception.augment import DEFAULT_COPIES as AUGMENT_COPIES
 
 evaluate_app = typer.Typer(help="Reproduce the thesis's experiments.", no_args_is_help=True)
 app.add_typer(evaluate_app, name="evaluate")
@@ -49,12 +51,23 @@ PER_IMAGE_NAME = "section_5_4_per_image"
 class EvaluationFormat(str, enum.Enum):
     builtin = "builtin"
     washington = "washington"
+    pracmln = "pracmln"
 
 
 class GraspData(str, enum.Enum):
-    """Data sets with labelled grasps."""
+    """Data sets with labelled grasps (cornell), or whose objects' meshes and poses let the grasps
+    be executed in simulation (builtin, with --sim)."""
 
     cornell = "cornell"
+    builtin = "builtin"
+
+
+class SimSplit(str, enum.Enum):
+    """Which objects' views are simulated."""
+
+    test = "test"
+    train = "train"
+    all = "all"
 
 
 # -- evaluate kb ----------------------------------------------------------------------------------
@@ -131,17 +144,26 @@ def _print_loo(result: Any) -> None:
 @evaluate_app.command("kb")
 def evaluate_kb_command(
     data_format: EvaluationFormat = typer.Option(EvaluationFormat.builtin, "--data", help="Layout of the data set."),
-    path: Path = typer.Argument(None, file_okay=False,
-                                help="The data set's folder (default: the built-in one, built when absent)."),
+    path: Path = typer.Argument(None, help="The data set's folder (default: the built-in one, built when absent); "
+                                "with --data pracmln, the evidence file."),
     protocol: KBProtocol = typer.Option(
-        KBProtocol.loo, "--protocol",
+        None, "--protocol", show_default="loo",
         help="loo: leave each annotated object out in turn (heads, tuned perception settings and knowledge base "
-             "learnt without it); split: the data set's train/test split (Washington: instance 1 held out)."),
+             "learnt without it); split: the data set's train/test split (Washington: instance 1 held out). "
+             "Not with --data pracmln (--folds, --holdout)."),
+    folds: int = typer.Option(10, "--folds", min=2, help="With --data pracmln: folds of the seeded cross-validation."),
+    holdout: float = typer.Option(None, "--holdout", min=0.0, max=1.0, metavar="FRACTION",
+                                  help="With --data pracmln: hold out this fraction once instead of k folds."),
+    mln_path: Path = typer.Option(None, "--mln", exists=True, dir_okay=False,
+                                  help="With --data pracmln: a pracmln .mln network to compare (both readings)."),
     schema_name: str = schema_option(),
     cache: Path = CACHE,
     out: Path = output_folder_option(Path("evaluation-results") / "kb", "--out",
                                      help="Folder for the tables (Markdown, CSV), figures (PNG) and the JSON."),
-    seed: int = seed_option("Seed of the superquadric fits and of the bootstrap."),
+    seed: int = seed_option("Seed of the superquadric fits, of the augmentation and of the bootstrap."),
+    augment: int = typer.Option(AUGMENT_COPIES, "--augment", min=0, max=16, metavar="COPIES",
+                                help="With --protocol loo: augmented copies of each view the heads train on "
+                                     "(light, colour, blur, noise, JPEG, framing, background); 0: none."),
     executor_name: ExecutorName = EXECUTOR,
     workers: int | None = WORKERS,
     ray_address: str | None = RAY_ADDRESS,
@@ -152,8 +174,22 @@ def evaluate_kb_command(
     Default: leave-one-object-out over every annotated object, balanced top-1, top-3 and mAP with
     bootstrap intervals over objects, per object, and a source ablation. --protocol split: thesis
     4.3 on the data set's split (built-in: its test objects; Washington RGB-D Object: instance 1
-    of every category, without superquadric fits).
+    of every category, without superquadric fits). --data pracmln FILE: seeded k-fold (or
+    --holdout) of the reasoners on an evidence file's records, beside a frequency table and
+    --mln's network: top-1, top-3, pattern top-1, log-loss and grasp-region top-1.
     """
+    from affordgrasp.cli.kb import evaluate_pracmln
+
+    if data_format is EvaluationFormat.pracmln:
+        evaluate_pracmln(path, protocol=protocol, folds=folds, holdout=holdout, mln_path=mln_path,
+                         schema_name=schema_name, out=out, seed=seed, json_output=json_output)
+        return
+    with reported_errors():
+        if holdout is not None or mln_path is not None:
+            raise InputError("expected --holdout and --mln only with --data pracmln, got --data " + data_format.value)
+        if path is not None and not path.is_dir():
+            raise InputError(f"expected the data set's folder, got {path} (not a folder)")
+    protocol = KBProtocol.loo if protocol is None else protocol
     from affordgrasp.batch.jobs import BackboneSpec, image_features
     from affordgrasp.datasets.labelled import labelled_images
     from affordgrasp.evaluation.knowledge import (
@@ -165,7 +201,10 @@ def evaluate_kb_command(
     from affordgrasp.evaluation.metrics import AffordanceScorer
     from affordgrasp.evaluation.outputs import JSON_NAME, write_json, write_kb_outputs, write_loo_outputs
     from affordgrasp.evaluation.protocol import LeaveOneObjectOut
+    from affordgrasp.perception.training import augmented_features
 
+    with reported_errors():
+        refuse_overwriting_inputs({"PATH": path}, {"--out": out})
     with reported_errors(), output_folder(out), output_folder(cache):
         run_on = executor(executor_name, workers, ray_address)
         chosen_schema = schema(schema_name)
@@ -192,8 +231,11 @@ def evaluate_kb_command(
                       if data_format is EvaluationFormat.builtin else [(None, None)] * len(items))
             fits, cues = [f for f, _ in fitted], [c for _, c in fitted]
             if protocol is KBProtocol.loo:
+                augmented = (augmented_features(BackboneSpec(cache).build(), images, copies=augment, seed=seed,
+                                                progress=update) if augment else None)
                 result = LeaveOneObjectOut(chosen_schema, scorer=AffordanceScorer(seed=seed)).evaluate(
-                    items, images, features, probs, fits, cues=cues, executor=run_on, progress=update)
+                    items, images, features, probs, fits, cues=cues, augmented=augmented, executor=run_on,
+                    progress=update)
             else:
                 result = evaluate_kb(chosen_schema, items, images, features, probs, fits, cues=cues, progress=update)
         if protocol is KBProtocol.loo:
@@ -233,19 +275,37 @@ def _write_grasp_tables(evaluation: Any, table: Any, out: Path) -> dict[str, Pat
 
 @evaluate_app.command("grasps")
 def evaluate_grasps_command(
-    data_format: GraspData = typer.Option(..., "--data", help="Layout of the data set with labelled grasps."),
-    path: Path = typer.Argument(..., exists=True, file_okay=False, help="The data set's folder."),
+    data_format: GraspData = typer.Option(..., "--data", help="Layout of the data set."),
+    path: Path = typer.Argument(None, file_okay=False,
+                                help="The data set's folder (builtin: default the built-in one, built when absent)."),
     out: Path = output_folder_option(DEFAULT_GRASPS_OUT, "--out",
-                                     help="Folder for the table (Markdown, CSV) and the per-image CSV."),
-    limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images (a quick run)."),
+                                     help="Folder for the tables (Markdown, CSV), the per-image CSV or, with --sim, "
+                                          "the figure and the JSON."),
+    limit: int = typer.Option(None, "--limit", min=1, help="Only the first N images or views (a quick run)."),
+    sim: bool = typer.Option(False, "--sim", help="Execute the grasps in PyBullet (--data builtin): the product's, "
+                                                 "before and after the affordance constraint, and the baselines."),
+    top_k: int = typer.Option(5, "--top-k", min=1, help="With --sim: grasps executed per method and view."),
+    split: SimSplit = typer.Option(SimSplit.test, "--split",
+                                   help="With --sim: the held-out objects, the others, or all."),
+    objects: list[str] = typer.Option(None, "--object", help="With --sim: only this object (repeatable)."),
+    every: int = typer.Option(1, "--every", min=1, help="With --sim: every N-th view of each object."),
     seed: int = seed_option(),
-    json_output: bool = json_option("Print one JSON object, every image included."),
+    json_output: bool = json_option("Print one JSON object, every image (or view) included."),
 ) -> None:
-    """Grasp centres within 10 mm of a labelled one (thesis 5.4) and the rectangle metric (IoU, angle)."""
+    """Grasp centres within 10 mm of a labelled one (thesis 5.4) and the rectangle metric (IoU, angle);
+    with --data builtin --sim, grasp success executed in PyBullet with the Franka hand."""
     from affordgrasp.datasets.cornell import read_cornell
     from affordgrasp.evaluation.grasps import GraspEvaluationOptions, evaluate_cornell, grasp_table
 
+    if data_format is GraspData.builtin or sim:
+        _evaluate_sim(data_format, path, out, limit=limit, top_k=top_k, split=split, objects=objects, every=every,
+                      seed=seed, json_output=json_output, sim=sim)
+        return
+    with reported_errors():
+        refuse_overwriting_inputs({"PATH": path}, {"--out": out})
     with reported_errors(), output_folder(out):
+        if path is None or not path.is_dir():
+            raise InputError(f"expected the Cornell data set's folder after --data cornell, got {path or 'none'}")
         dataset = read_cornell(path)
         pipeline = _grasp_pipeline()
         with progress_bar() as progress:
@@ -271,3 +331,47 @@ def evaluate_grasps_command(
     if dataset.skipped:
         err_console.print(f"{len(dataset.skipped)} file problem(s) skipped; --json lists them", markup=False)
     console.print(f"tables written to {out}", markup=False)
+
+
+def _evaluate_sim(data_format: GraspData, path: Path | None, out: Path, *, limit: int | None, top_k: int,
+                  split: SimSplit, objects: list[str] | None, every: int, seed: int, json_output: bool,
+                  sim: bool) -> None:
+    """``evaluate grasps --data builtin --sim``: the grasps executed in PyBullet."""
+    from affordgrasp.evaluation.sim.results import scores_table, summary, write_sim_outputs
+    from affordgrasp.evaluation.sim.run import SimEvaluationOptions, evaluate_views, select_views
+    from affordgrasp.pipeline.core import Pipeline
+
+    with reported_errors():
+        if data_format is not GraspData.builtin:
+            raise InputError(f"expected --sim with --data builtin (its objects' meshes and poses), got --data "
+                             f"{data_format.value}")
+        if not sim:
+            raise InputError("expected --sim with --data builtin (its views have no labelled grasps), got none")
+        options = SimEvaluationOptions(top_k=top_k, seed=seed)
+        refuse_overwriting_inputs({"PATH": path}, {"--out": out})
+    with reported_errors(), output_folder(out):
+        dataset = built_dataset(Path(DEFAULT_DIR) if path is None else path, seed)
+        views = select_views(dataset, split=None if split is SimSplit.all else split.value,
+                             objects=objects or None, every=every)
+        if limit is not None:
+            views = views[:limit]
+        if not views:
+            raise InputError(f"expected views to simulate in {dataset.root}, got none for the split and objects given")
+        pipeline = Pipeline(hand="franka_hand")
+        with progress_bar() as progress:
+            records = evaluate_views(dataset, views, pipeline, options=options, progress=staged_progress(progress))
+        result = summary(records, options.methods, top_k, max_tilt_deg=options.checks.max_tilt_deg,
+                         settings=options)
+        written = write_sim_outputs(result, records, out)
+    if json_output:
+        print_json({"data": data_format.value, "sim": True, **result, "per_view": [r.to_dict() for r in records],
+                    "files": {k: str(v) for k, v in written.items()}})
+        return
+    _show(scores_table(result))
+    failed, errors = result["views_failed"], result["grasp_errors"]
+    if failed:
+        err_console.print(f"{len(failed)} view(s) without a prediction; the JSON says why", markup=False)
+    if errors:
+        err_console.print(f"{len(errors)} grasp(s) could not be simulated, e.g. {errors[0]['view']}: "
+                          f"{errors[0]['reason']}", markup=False, soft_wrap=True)
+    console.print(f"tables, figure and JSON written to {out}", markup=False)

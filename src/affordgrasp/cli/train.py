@@ -16,12 +16,14 @@ from affordgrasp.cli._app import app
 from affordgrasp.cli._common import (
     EXIT_FAILED,
     built_dataset,
+    check_output_file,
     console,
     err_console,
     executor,
     output_folder,
     print_json,
     progress_bar,
+    refuse_overwriting_inputs,
     reported_errors,
     schema,
     staged_progress,
@@ -41,6 +43,7 @@ from affordgrasp.cli._options import (
 )
 from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import DatasetError
+from affordgrasp.perception.augment import DEFAULT_COPIES as AUGMENT_COPIES
 
 train_app = typer.Typer(help="Train attribute heads, or regenerate the model shipped in the package.",
                         no_args_is_help=True)
@@ -71,7 +74,10 @@ def train_attributes(
     from affordgrasp.datasets.labelled import labelled_images
     from affordgrasp.perception.training import train_attribute_model
 
+    with reported_errors():
+        refuse_overwriting_inputs({"PATH": path}, {"--out": out, "--cache": cache})
     with reported_errors(), output_folder(out.parent), output_folder(cache):
+        check_output_file(out)  # before the features are computed, not after
         run_on = executor(executor_name, workers, ray_address)
         chosen = schema(schema_name)
         found = labelled_images(data_format.value, path)
@@ -121,6 +127,9 @@ def train_shipped(
     cache: Path = CACHE,
     seed: int = seed_option("Seed of the data set's build (when absent), the fits and the knowledge base's tree."),
     folds: int = typer.Option(3, "--folds", min=2, help="Object groups for the knowledge base's out-of-fold posteriors."),
+    augment: int = typer.Option(AUGMENT_COPIES, "--augment", min=0, max=16, metavar="COPIES",
+                                help="Augmented copies of each view the heads train on (light, colour, blur, noise, "
+                                     "JPEG, framing, background); 0: none."),
     check: bool = typer.Option(False, "--check",
                                help="Regenerate into a temporary folder and compare with --out byte for byte "
                                     "(exit 4 if they differ); --out is left as it is."),
@@ -136,8 +145,10 @@ def train_shipped(
 
     target = _package_model_dir() if out is None else out
     start = time.perf_counter()
+    with reported_errors():
+        refuse_overwriting_inputs({"--data": data}, {"--out": target, "--cache": cache})
     with reported_errors(), output_folder(cache):
-        options = ShippedOptions(folds=folds, seed=seed)
+        options = ShippedOptions(folds=folds, seed=seed, augment=augment)
         run_on = executor(executor_name, workers, ray_address)
         dataset = built_dataset(data, seed)
         with contextlib.ExitStack() as stack:

@@ -8,11 +8,13 @@ split, and the data set's own split where it has one). The three formats:
     Every view's RGB crop (:mod:`affordgrasp.datasets.builtin`). Labels ``shape``, ``texture``,
     ``category`` and ``environment`` from the object's annotation, ``environment`` being its
     first room: a head predicts one room distribution, the knowledge base keeps the two most
-    likely rooms of that distribution as its two contexts. Group: the object's name. Split:
-    the annotation's.
+    likely rooms of that distribution as its two contexts; and ``meaning``, what the object is
+    for, the meaning of its primary affordance
+    (:data:`~affordgrasp.perception.imagenet.MEANING_OF_AFFORDANCE`), for the schemas that have
+    that attribute. Group: the object's name. Split: the annotation's.
 ``"washington"``
     Every frame's ``_crop.png`` (:mod:`affordgrasp.datasets.washington`), labelled with its
-    category's row of the attribute table below (the same four labels). Group: the instance,
+    category's row of the attribute table below (the same five labels). Group: the instance,
     ``<category>_<instance>`` (``"apple_1"``): the frames of one object are near-duplicates.
     Split: None (the data set defines its splits by instance or video, see
     :func:`~affordgrasp.datasets.washington.leave_one_instance_out`). A category the table does not
@@ -94,6 +96,7 @@ from affordgrasp.datasets.washington import read_washington
 from affordgrasp.errors import DatasetError, UnknownLabelError
 from affordgrasp.io.images import load_image_array
 from affordgrasp.knowledge.schema import default_schema
+from affordgrasp.perception.imagenet import MEANING_OF_AFFORDANCE
 
 __all__ = ["FORMATS", "LabelledImage", "LabelledImageSet", "labelled_images", "washington_attributes"]
 
@@ -126,12 +129,16 @@ class LabelledImage:
         name, the Washington instance (``"apple_1"``), the MIT image's ``<class>/<file>``.
     split : "train", "test" or None
         The data set's own split, None where it defines none.
+    mask_path : Path or None
+        The object's mask in the image (nonzero on the object), where the data set has one:
+        augmentation may then replace the background.
     """
 
     image_path: Path
     labels: Labels
     group: str
     split: str | None
+    mask_path: Path | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.labels, MappingProxyType):
@@ -140,6 +147,10 @@ class LabelledImage:
     def load_rgb(self) -> np.ndarray:
         """(h, w, 3) uint8 RGB. Raises CloudFormatError for an unreadable file."""
         return load_image_array(self.image_path, mode="RGB")
+
+    def load_mask(self) -> np.ndarray | None:
+        """(h, w) uint8, nonzero on the object, or None without a mask."""
+        return None if self.mask_path is None else load_image_array(self.mask_path, mode="L")
 
 
 @dataclass(frozen=True)
@@ -230,10 +241,11 @@ def _from_builtin(path: Path) -> LabelledImageSet:
     by_object = {
         name: MappingProxyType({"shape": obj.annotation.shape, "texture": obj.annotation.texture,
                                 "category": obj.annotation.category,
-                                "environment": obj.annotation.environments[0]})
+                                "environment": obj.annotation.environments[0],
+                                "meaning": MEANING_OF_AFFORDANCE[obj.annotation.affordances[0]]})
         for name, obj in dataset.objects.items()}
     images = tuple(LabelledImage(view.rgb_path, by_object[view.object_name], view.object_name,
-                                 view.annotation.split) for view in dataset.views)
+                                 view.annotation.split, view.mask_path) for view in dataset.views)
     return LabelledImageSet(images, ())
 
 
@@ -241,7 +253,8 @@ def _from_washington(path: Path) -> LabelledImageSet:
     dataset = read_washington(path)
     by_category = {
         name: MappingProxyType({"shape": row["shape"], "texture": row["texture"], "category": row["category"],
-                                "environment": row["environment_1"]})
+                                "environment": row["environment_1"],
+                                "meaning": MEANING_OF_AFFORDANCE[row["affordances"].split(";")[0]]})
         for name, row in washington_attributes().items()}
     images: list[LabelledImage] = []
     unknown: Counter[str] = Counter()

@@ -119,13 +119,25 @@ def plan_heads(groups: Sequence[str], *, blocks: int = 6) -> HeadPlan:
 class HeadData:
     """What every fit reads (the batch executors' setup: sent to each worker once).
 
-    ``images`` and ``features`` (n, d) are row for row over the run's views.
+    ``images`` and ``features`` (n, d) are row for row over the run's views. ``augmented``
+    holds the features of augmented copies of the views, (m, d), and the view each copy was
+    made from, (m,) indices into ``images``; a fit trains on the copies of its training views
+    too (never on a copy of an excluded object's view), and perceives the originals only.
     """
 
     schema: Schema
     images: tuple[LabelledImage, ...]
     features: NDArray[np.floating]
     head_options: HeadOptions = HeadOptions()
+    augmented: tuple[NDArray[np.floating], NDArray[np.integer]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.augmented is not None:
+            rows, sources = self.augmented
+            if (np.ndim(rows) != 2 or np.shape(rows)[1] != np.shape(self.features)[1] or np.shape(sources) != (len(rows),)
+                    or (len(sources) and not 0 <= int(np.min(sources)) <= int(np.max(sources)) < len(self.images))):
+                raise DatasetError(f"expected augmented features (m, {np.shape(self.features)[1]}) with one view index "
+                                   f"in [0, {len(self.images)}) each, got {np.shape(rows)} and {np.shape(sources)}")
 
     def build(self) -> HeadData:
         return self
@@ -136,9 +148,16 @@ def fit_and_perceive(data: HeadData, fit: HeadFit) -> dict[int, Sources]:
     -> posterior of the heads alone, for ``fit.views``. Empty posteriors when no attribute has
     two classes among the training views (logged)."""
     rows = [i for i, image in enumerate(data.images) if image.group not in fit.excluded]
+    images = [data.images[i] for i in rows]
+    features = data.features[rows]
+    if data.augmented is not None:
+        copies, sources = data.augmented
+        kept = [k for k, i in enumerate(sources) if data.images[i].group not in fit.excluded]
+        images += [data.images[sources[k]] for k in kept]
+        features = np.vstack([features, copies[kept]])
     try:
-        model = train_attribute_model(data.schema, [data.images[i] for i in rows], data.features[rows],
-                                      backbone_name=BACKBONE_NAME, options=data.head_options)
+        model = train_attribute_model(data.schema, images, features, backbone_name=BACKBONE_NAME,
+                                      options=data.head_options)
     except DatasetError as exc:
         logger.warning("no heads without %s: %s", ", ".join(sorted(fit.excluded)), exc)
         return {i: {} for i in fit.views}

@@ -128,6 +128,7 @@ class LeaveOneObjectOut:
     def evaluate(self, items: Sequence[EvaluationItem], images: Sequence[LabelledImage],
                  features: NDArray[np.floating], imagenet_probs: NDArray[np.floating] | None,
                  fits: Sequence[SuperquadricFit | None], *, cues: Sequence[Any] | None = None,
+                 augmented: tuple[NDArray[np.floating], NDArray[np.integer]] | None = None,
                  executor: Executor | None = None, progress: Progress | None = None) -> LOOEvaluation:
         """Run the protocol on ``items`` (every view of every annotated object).
 
@@ -136,7 +137,10 @@ class LeaveOneObjectOut:
         where there is none) are row for row over ``items``; so are ``cues``, the measures of
         each view's cloud (:class:`~affordgrasp.geometry.cues.CloudCues` or None, from
         :func:`~affordgrasp.evaluation.knowledge.superquadric_fits` with ``with_cues=True``) for
-        the schemas with cloud-cue attributes.
+        the schemas with cloud-cue attributes. ``augmented`` are the features of augmented copies
+        of the views and the row of the view each was made from
+        (:func:`~affordgrasp.perception.training.augmented_features`): heads train on the copies
+        of their training objects' views as well.
         Head models and folds run on ``executor`` (default: this process). ``progress`` is called
         with the stages ``"label-free sources"`` (per view), ``"fitting heads"`` (per model) and
         ``"folds"`` (per held-out object).
@@ -156,7 +160,7 @@ class LeaveOneObjectOut:
                                f"{items[i].group!r} at row {i}")
         run = _Run(self, items, executor or LocalExecutor(), progress)
         with _blas_threads(self.blas_threads):
-            return run.execute(images, features, imagenet_probs, fits, cues)
+            return run.execute(images, features, imagenet_probs, fits, cues, augmented)
 
 
 class _Run:
@@ -191,13 +195,14 @@ class _Run:
 
     def execute(self, images: Sequence[LabelledImage], features: NDArray[np.floating],
                 imagenet_probs: NDArray[np.floating] | None, fits: Sequence[SuperquadricFit | None],
-                cues: Sequence[Any] | None) -> LOOEvaluation:
+                cues: Sequence[Any] | None,
+                augmented: tuple[NDArray[np.floating], NDArray[np.integer]] | None) -> LOOEvaluation:
         start = time.perf_counter()
         plan = plan_heads(self.groups, blocks=self.p.blocks)
         label_free = self._label_free_sources(features, imagenet_probs, fits, cues)
         label_free_s = time.perf_counter() - start
         t = time.perf_counter()
-        data = HeadData(self.schema, tuple(images), np.asarray(features), self.p.head_options)
+        data = HeadData(self.schema, tuple(images), np.asarray(features), self.p.head_options, augmented)
         heads = {fit.excluded: value for fit, value in zip(plan.fits, self._map(fit_and_perceive, plan.fits, data,
                                                                                   "fitting heads"))}
         heads_s = time.perf_counter() - t

@@ -61,7 +61,8 @@ from affordgrasp.knowledge.store import save_kb, schema_digest
 from affordgrasp.perception.fusion import fuse
 from affordgrasp.perception.heads import SHIPPED_FILES, SHIPPED_MANIFEST_FORMAT, AttributeModel, HeadOptions
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
-from affordgrasp.perception.training import train_attribute_model
+from affordgrasp.perception.augment import DEFAULT_COPIES
+from affordgrasp.perception.training import augmented_features, train_attribute_model
 from affordgrasp.pipeline.core import PipelineOptions, fit_cloud
 from affordgrasp.progress import Progress
 
@@ -103,11 +104,15 @@ class ShippedOptions:
         Settings of every attribute head.
     perception : PerceptionOptions
         Label-free sources and fusion, the pipeline's by default.
+    augment : int
+        Augmented copies of each view the heads train on besides the view itself
+        (:mod:`~affordgrasp.perception.augment`, seeded with ``seed``), as in the evaluation.
     """
 
     schema: str = SHIPPED_SCHEMA
     folds: int = 3
     seed: int = 0
+    augment: int = DEFAULT_COPIES
     heads: HeadOptions = field(default_factory=HeadOptions)
     perception: PerceptionOptions = field(default_factory=_default_perception)
 
@@ -118,6 +123,8 @@ class ShippedOptions:
             raise InputError(f"expected folds >= 2 for out-of-fold posteriors, got {self.folds}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise InputError(f"expected seed as an integer >= 0, got {self.seed!r}")
+        if isinstance(self.augment, bool) or not isinstance(self.augment, int) or not 0 <= self.augment <= 16:
+            raise InputError(f"expected augment as an integer in [0, 16], got {self.augment!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,8 +190,13 @@ def view_observation(perceiver: AttributePerceiver, view: ShippedView) -> Observ
 
 def train_shipped(schema: Schema, views: Sequence[ShippedView], *, backbone_name: str,
                   options: ShippedOptions = ShippedOptions(), training: Mapping[str, Any] | None = None,
+                  augmented: tuple[NDArray[np.floating], NDArray[np.integer]] | None = None,
                   progress: Progress | None = None) -> tuple[AttributeModel, KnowledgeBase]:
     """Heads on all ``views``, and the knowledge base learnt from their out-of-fold posteriors.
+
+    ``augmented`` holds the features of augmented copies of the views, (m, d), and the view each
+    was made from, (m,): a fold's heads train on the copies of its own views, the final heads on
+    every copy; posteriors are only ever given of the views themselves.
 
     ``training`` is recorded in the model file. ``progress`` is called with the stages
     ``"training heads"`` (per fold, then once for the heads on all views) and
@@ -210,16 +222,30 @@ def train_shipped(schema: Schema, views: Sequence[ShippedView], *, backbone_name
         if progress is not None:
             progress(stage, done, total)
 
+    if augmented is None:
+        copies, sources = np.zeros((0, features.shape[1])), np.zeros(0, np.int64)
+    else:
+        copies, sources = np.asarray(augmented[0], dtype=np.float64), np.asarray(augmented[1], dtype=np.int64)
+        if copies.shape != (len(sources), features.shape[1]) or (len(sources) and not
+                                                                  0 <= sources.min() <= sources.max() < len(views)):
+            raise DatasetError(f"expected augmented features (m, {features.shape[1]}) with one view index in "
+                               f"[0, {len(views)}) each, got {copies.shape} and {sources.shape}")
+
+    def training_rows(rows: NDArray[np.integer]) -> tuple[list[ShippedView], NDArray[np.float64]]:
+        kept = np.flatnonzero(np.isin(sources, rows))
+        return ([views[i] for i in rows] + [views[i] for i in sources[kept]],
+                np.vstack([features[rows], copies[kept]]))
+
     observations: list[Observation | None] = [None] * len(views)
     for k, (fit_rows, held_rows) in enumerate(GroupKFold(n_splits=n_folds).split(features, groups=groups)):
-        fold = train_attribute_model(schema, [views[i] for i in fit_rows], features[fit_rows],
-                                     backbone_name=backbone_name, options=options.heads)
+        fold = train_attribute_model(schema, *training_rows(fit_rows), backbone_name=backbone_name,
+                                     options=options.heads)
         perceiver = AttributePerceiver(schema, model=fold, options=options.perception)
         for i in held_rows:
             observations[i] = view_observation(perceiver, views[i])
         report("training heads", k + 1, n_folds + 1)
-    model = train_attribute_model(schema, views, features, backbone_name=backbone_name, options=options.heads,
-                                  training=dict(training or {}))
+    model = train_attribute_model(schema, *training_rows(np.arange(len(views))), backbone_name=backbone_name,
+                                  options=options.heads, training=dict(training or {}))
     report("training heads", n_folds + 1, n_folds + 1)
     labelled = [LabelledObservation(observation, {z: 1.0 for z in view.affordances})
                 for observation, view in zip(observations, views, strict=True)]
@@ -283,7 +309,7 @@ def write_shipped(model: AttributeModel, kb: KnowledgeBase, out_dir: str | Path,
                   for name, head in model.heads.items()},
         "knowledge_base": {"observations": len(kb.training_),
                            "evidence": {name: int(n) for name, n in kb.evidence_counts_.items()}},
-        "seed": options.seed, "folds": options.folds,
+        "seed": options.seed, "folds": options.folds, "augment": options.augment,
         "packages": _versions(_PACKAGES),
         "files": files,
     }
@@ -358,13 +384,18 @@ def build_shipped(dataset: BuiltinDataset, out_dir: str | Path, *, cache_dir: st
     features, probs = image_features([v.rgb_path for v in dataset.views], spec,
                                      executor=executor or LocalExecutor(), progress=progress)
     views = shipped_views(dataset, schema, features, probs, seed=options.seed, progress=progress)
+    augmented = None
+    if options.augment:
+        augmented = augmented_features(spec.build(), labelled_images("builtin", dataset.root).images,
+                                       copies=options.augment, seed=options.seed, progress=progress)
     data = {"format": "builtin", "digest": _data_digest(dataset), "objects": len(dataset.objects),
             "views": len(dataset.views), "split": "all", "build": {k: dataset.build[k] for k in
                                                                   ("format", "version", "seed", "views")
                                                                   if k in dataset.build}}
-    training = {"format": "builtin", "split": "all", "data_digest": data["digest"], "seed": options.seed}
+    training = {"format": "builtin", "split": "all", "data_digest": data["digest"], "seed": options.seed,
+                "augment": options.augment}
     model, kb = train_shipped(schema, views, backbone_name=spec.name, options=options, training=training,
-                              progress=progress)
+                              augmented=augmented, progress=progress)
     return write_shipped(model, kb, out_dir, data=data, options=options,
                          backbone=_backbone_record(spec.name, int(features.shape[1])))
 

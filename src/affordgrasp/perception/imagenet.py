@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,7 +44,7 @@ from numpy.typing import NDArray
 from affordgrasp.errors import DatasetError, InputError
 from affordgrasp.knowledge.schema import builtin_schema, default_schema
 
-__all__ = ["N_CLASSES", "MEANING_SCHEMA", "ImageNetTable", "imagenet_table", "category_weights", "room_weights",
+__all__ = ["N_CLASSES", "MEANING_OF_AFFORDANCE", "MEANING_SCHEMA", "ImageNetTable", "imagenet_table", "category_weights", "room_weights",
            "meaning_weights"]
 
 N_CLASSES = 1000
@@ -52,6 +53,13 @@ N_CLASSES = 1000
 _FILE = "imagenet_classes.csv"
 MEANING_SCHEMA = "affordgrasp"
 """The built-in schema whose ``meaning`` attribute names the table's meanings."""
+
+MEANING_OF_AFFORDANCE = MappingProxyType({
+    "to_contain": "vessel", "to_eat": "edible", "to_hand_over": "handheld", "to_clean": "cleaner",
+    "to_wear": "wearable", "to_brush": "brush", "to_squeeze": "squeezable"})
+"""The ``meaning`` entity of each affordance group: what an object is for, one to one. An
+annotated object's meaning is that of its primary affordance, which is how attribute heads
+learn to see the meaning of a crop (the table's meanings are the label-free reading of it)."""
 
 _COLUMNS = ("class_id", "wnid", "name", "category", "category_synset", "rooms", "room_synsets", "meaning",
             "meaning_synset")

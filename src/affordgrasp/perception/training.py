@@ -18,10 +18,11 @@ from numpy.typing import NDArray
 from affordgrasp.errors import DatasetError
 from affordgrasp.progress import Progress
 from affordgrasp.knowledge.schema import Schema
+from affordgrasp.perception.augment import AugmentOptions, augmented_copies
 from affordgrasp.perception.backbone import Backbone
 from affordgrasp.perception.heads import AttributeHead, AttributeModel, HeadOptions
 
-__all__ = ["TrainingImage", "extract_features", "train_attribute_model"]
+__all__ = ["TrainingImage", "augmented_features", "extract_features", "train_attribute_model"]
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +49,12 @@ class TrainingImage(Protocol):
         ...
 
 
+def _mask(image: Any) -> NDArray[Any] | None:
+    """The image's object mask where the record has one (``load_mask()``), else None."""
+    load = getattr(image, "load_mask", None)
+    return None if load is None else load()
+
+
 def extract_features(backbone: Backbone, images: Sequence[TrainingImage], *, batch_size: int = 32,
                      progress: Progress | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32] | None]:
     """(n, d) features and (n, 1000) ImageNet probabilities (None without an ImageNet head),
@@ -64,6 +71,33 @@ def extract_features(backbone: Backbone, images: Sequence[TrainingImage], *, bat
     if not features:
         return np.zeros((0, backbone.feature_dim), np.float32), None
     return np.vstack(features), (np.vstack(probs) if probs else None)
+
+
+def augmented_features(backbone: Backbone, images: Sequence[TrainingImage], *, copies: int, seed: int = 0,
+                       options: AugmentOptions = AugmentOptions(), batch_size: int = 32,
+                       progress: Progress | None = None) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """Features of ``copies`` augmented versions of each image
+    (:func:`~affordgrasp.perception.augment.augmented_copies`, with the image's mask where it has
+    one): (n * copies, d) float32 and, for each row, the index of its original in ``images``
+    (copies of one image are consecutive). ``progress("augmenting", done, total)`` per batch of
+    originals.
+    """
+    rows, sources = [], []
+    for start in range(0, len(images), batch_size):
+        batch, owners = [], []
+        for i in range(start, min(start + batch_size, len(images))):
+            copies_i = augmented_copies(images[i].load_rgb(), index=i, copies=copies, seed=seed, options=options,
+                                        mask=_mask(images[i]))
+            batch += copies_i
+            owners += [i] * len(copies_i)
+        if batch:
+            rows.append(backbone(batch).features)
+            sources += owners
+        if progress is not None:
+            progress("augmenting", min(start + batch_size, len(images)), len(images))
+    if not rows:
+        return np.zeros((0, backbone.feature_dim), np.float32), np.zeros(0, np.int64)
+    return np.vstack(rows), np.asarray(sources, np.int64)
 
 
 def train_attribute_model(schema: Schema, images: Sequence[TrainingImage], features: NDArray[np.floating],
