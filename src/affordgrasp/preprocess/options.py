@@ -111,7 +111,7 @@ class PreprocessOptions:
         in all sectors but those lost where the crop meets the image border or the table ends;
         a face of a concave object (a tray's floor, a bowl's or a pan's bottom) is ringed by the
         object's own walls and shows in none, and a face beside the rest of the object shows on
-        its side only. More than half: support on opposite sides of the object.
+        its side only. At least half: support on opposite sides of the object.
     footprint_quantile
         The object's reach in a sector is this quantile of its points' image distances from
         its centre, so that a few stray returns above the plane do not stretch it; its top is
@@ -177,7 +177,7 @@ class PreprocessOptions:
     near_height_m: float = 0.0075
     min_standing_fraction: float = 0.6
     surround_sectors: int = 12
-    min_surround_fraction: float = 0.55
+    min_surround_fraction: float = 0.5
     footprint_quantile: float = 0.95
     surround_margin_m: float = 0.005
     min_sector_points: int = 5

@@ -17,7 +17,7 @@ with all of this evidence (:func:`support_evidence`), measured on every point:
   in surfaces. A plane that
   skims a thin object's faces at a slant has the rest of the object close to it.
 - *around the object*: in the image, the plane shows past the object's outline (by
-  ``surround_margin_m``) in more than ``min_surround_fraction`` of ``surround_sectors`` equal
+  ``surround_margin_m``) in at least ``min_surround_fraction`` of ``surround_sectors`` equal
   directions around it. A table seen in a crop of the object extends past it on every side
   (even behind it, past the part the object hides); a face of a concave object (the floor of a
   tray, a pan or a bowl) is ringed by the object's own walls, and a face beside the rest of the
