@@ -314,13 +314,54 @@ def _write_bag(path: Path, cloud: bytes, image: bytes) -> None:
         writer.write(clouds, 1_000_000_000, cloud)
 
 
-def _bag_file() -> bytes:
+def _bag_file(compression: str | None = None) -> bytes:
+    """The seed ROS 1 bag, its chunks uncompressed or compressed (``"bz2"``, ``"lz4"``)."""
     import tempfile
 
+    from rosbags.rosbag1 import Writer
+
+    ts = _typestore()
+    cloud, image = _bag_messages()
     with tempfile.TemporaryDirectory() as scratch:
         path = Path(scratch) / "seed.bag"
-        _write_bag(path, *_bag_messages())
+        if compression is None:
+            _write_bag(path, cloud, image)
+            return path.read_bytes()
+        writer = Writer(path)
+        writer.set_compression(Writer.CompressionFormat[compression.upper()])
+        with writer:
+            clouds = writer.add_connection(_CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2", typestore=ts)
+            images = writer.add_connection(_IMAGE_TOPIC, "sensor_msgs/msg/Image", typestore=ts)
+            writer.write(images, 1_000_000_000, image)
+            writer.write(clouds, 1_000_000_000, cloud)
         return path.read_bytes()
+
+
+def _mcap_file(zstd_chunks: bool) -> bytes:
+    """The seed cloud and image as a ROS 2 MCAP storage file, its chunks uncompressed or zstd."""
+    import tempfile
+
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ros1, ros2 = _typestore(), get_typestore(Stores.ROS2_HUMBLE)
+    raw = []
+    for data, msgtype in zip(_bag_messages(), ("sensor_msgs/msg/PointCloud2", "sensor_msgs/msg/Image")):
+        message = ros1.deserialize_ros1(data, msgtype)
+        header = ros2.types["std_msgs/msg/Header"](stamp=message.header.stamp, frame_id=message.header.frame_id)
+        message = dataclasses.replace(message, header=header)
+        raw.append(bytes(ros2.serialize_cdr(message, msgtype)))
+    with tempfile.TemporaryDirectory() as scratch:
+        root = Path(scratch) / "seed"
+        writer = Writer(root, version=8, storage_plugin=StoragePlugin.MCAP)
+        if zstd_chunks:  # rosbags' MCAP writer compresses each chunk with zstd in this mode
+            writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        with writer:
+            clouds = writer.add_connection(_CLOUD_TOPIC, "sensor_msgs/msg/PointCloud2", typestore=ros2)
+            images = writer.add_connection(_IMAGE_TOPIC, "sensor_msgs/msg/Image", typestore=ros2)
+            writer.write(images, 1_000_000_000, raw[1])
+            writer.write(clouds, 1_000_000_000, raw[0])
+        return next(root.glob("*.mcap")).read_bytes()
 
 
 # --------------------------------------------------------------------------- targets
@@ -469,6 +510,8 @@ TARGETS: dict[str, Target] = {t.name: t for t in (
     Target("hand_profile", "hand", _hands, ".json", _load_hand),
     Target("kb_turtle", "kb", lambda: [_kb_seed()], ".ttl", _load_kb),
     Target("ros_bag", "bag", lambda: [_bag_messages()], ".bag", _load_bag),
+    Target("ros_bag_compressed", "bag", lambda: [_bag_file("bz2"), _bag_file("lz4")], ".bag", _load_bag),
+    Target("ros2_mcap", "bag", lambda: [_mcap_file(False), _mcap_file(True)], ".mcap", _load_bag),
 )}
 """Every reader fuzzed, by name."""
 

@@ -1,8 +1,9 @@
 """The package's layers: every import inside ``src/affordgrasp`` runs down the pipeline, never back up.
 
 ``ALLOWED`` is the table of directions: each part of the package names the parts it may import.
-A part is a top-level module or sub-package of ``affordgrasp``; the shared errors and argument
-checks (``BASE``) may be imported by every part. Imports inside functions count like any other.
+A part is a top-level module or sub-package of ``affordgrasp``; the shared errors, argument
+checks, progress reports and stop signals (``BASE``) may be imported by every part. Imports
+inside functions count like any other.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[2] / "src" / "affordgrasp"
-BASE = frozenset({"errors", "_checks", "progress"})
+BASE = frozenset({"errors", "_checks", "progress", "_signals"})
 _CORE = frozenset({"io", "preprocess", "geometry", "perception", "knowledge", "pipeline", "datasets"})
 
 # Pipeline order: stage 1 preprocess, stage 2 geometry, stage 3 perception, stage 4 knowledge, the
@@ -25,6 +26,7 @@ _CORE = frozenset({"io", "preprocess", "geometry", "perception", "knowledge", "p
 ALLOWED: dict[str, frozenset[str]] = {
     "errors": frozenset(),
     "progress": frozenset(),
+    "_signals": frozenset(),
     "_checks": frozenset({"errors"}),
     "io": frozenset(),
     "geometry": frozenset(),

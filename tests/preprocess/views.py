@@ -38,13 +38,40 @@ class View:
         return self.points_m[self.on_object]
 
 
+def camera_pose(elevation_deg: float, azimuth_rad: float,
+                distance_m: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The camera's position (3,) and axes (3, 3; rows right, down, forward) in the object
+    frame, ``distance_m`` from the origin at ``elevation_deg`` above the table, looking at it."""
+    elevation = np.radians(elevation_deg)
+    camera = distance_m * np.array([np.cos(elevation) * np.cos(azimuth_rad),
+                                    np.cos(elevation) * np.sin(azimuth_rad), np.sin(elevation)])
+    forward = -camera / distance_m
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    return camera, np.stack([right, np.cross(forward, right), forward])
+
+
+def crop_rays(corners: NDArray[np.float64], camera: NDArray[np.float64], cam_axes: NDArray[np.float64],
+              margin_px: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One ray per pixel of the crop around the image of ``corners`` (object frame) plus
+    ``margin_px``: (n, 3) in the camera frame and in the object frame, unit depth along the
+    optical axis."""
+    in_cam = (corners - camera) @ cam_axes.T
+    pixels = FOCAL_PX * in_cam[:, :2] / in_cam[:, 2:]
+    low, high = np.floor(pixels.min(axis=0)) - margin_px, np.ceil(pixels.max(axis=0)) + margin_px
+    u, v = np.meshgrid(np.arange(low[0], high[0] + 1), np.arange(low[1], high[1] + 1))
+    rays_cam = np.column_stack([u.ravel() / FOCAL_PX, v.ravel() / FOCAL_PX, np.ones(u.size)])
+    return rays_cam, rays_cam @ cam_axes
+
+
 def _hit_rect(origin, rays, centre, axis_1, axis_2, half_1, half_2) -> NDArray[np.float64]:
     """(n,) ray parameter of the first hit with a rectangle (object frame), inf for none."""
     normal = np.cross(axis_1, axis_2)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # A ray (nearly) parallel to the rectangle has t = +-inf or NaN: no hit, whatever the sums give.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t = ((np.asarray(centre) - origin) @ normal) / (rays @ normal)
-    at = origin + t[:, None] * rays - centre
-    inside = (np.abs(at @ axis_1) <= half_1) & (np.abs(at @ axis_2) <= half_2) & (t > 0)
+        at = origin + t[:, None] * rays - centre
+        inside = (np.abs(at @ axis_1) <= half_1) & (np.abs(at @ axis_2) <= half_2) & (t > 0) & np.isfinite(t)
     return np.where(inside, t, np.inf)
 
 
@@ -108,25 +135,11 @@ def object_view(
     """
     if shape not in SHAPES:
         raise ValueError(f"expected shape in {SHAPES}, got {shape!r}")
-    elevation = np.radians(elevation_deg)
-    camera = distance_m * np.array([np.cos(elevation) * np.cos(azimuth_rad),
-                                    np.cos(elevation) * np.sin(azimuth_rad), np.sin(elevation)])
-    forward = -camera / distance_m
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    cam_axes = np.stack([right, down, forward])  # rows: the camera's axes in the object frame
-
-    # The crop: the image of the object's bounding box, plus the margin, one ray per pixel.
+    camera, cam_axes = camera_pose(elevation_deg, azimuth_rad, distance_m)
     half = np.array([size_m / 2, 0.35 * size_m if shape in ("box", "tray") else size_m / 2, 0.0])
     top = {"box": 0.5, "tray": 0.2, "cylinder": 0.4, "sphere": 1.0}[shape] * size_m
     corners = np.array([[sx * half[0], sy * half[1], z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, top)])
-    in_cam = (corners - camera) @ cam_axes.T
-    pixels = FOCAL_PX * in_cam[:, :2] / in_cam[:, 2:]
-    low, high = np.floor(pixels.min(axis=0)) - margin_px, np.ceil(pixels.max(axis=0)) + margin_px
-    u, v = np.meshgrid(np.arange(low[0], high[0] + 1), np.arange(low[1], high[1] + 1))
-    rays_cam = np.column_stack([u.ravel() / FOCAL_PX, v.ravel() / FOCAL_PX, np.ones(u.size)])
-    rays = rays_cam @ cam_axes  # object frame, unit depth along the optical axis
+    rays_cam, rays = crop_rays(corners, camera, cam_axes, margin_px)
 
     t_object = _hit_shape(shape, size_m, camera, rays)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -15,11 +15,10 @@ import typer
 from typer.core import TyperGroup
 
 from affordgrasp import __version__
+from affordgrasp._signals import handling, stop_line
 
 DEBUG_ENV = "AFFORDGRASP_DEBUG"
 """Set to 1 (as ``--debug`` does) for the traceback of every error."""
-
-_STOPPING = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
 
 
 class Stopped(BaseException):
@@ -56,19 +55,11 @@ def stop_received() -> Stopped | None:
 @contextlib.contextmanager
 def _signals_raise() -> Iterator[None]:
     """SIGTERM (by default an exit that runs no cleanup) and SIGINT raise :class:`Stopped` in the
-    main thread while the command runs; the previous handlers come back afterwards."""
+    main thread while the command runs; the previous handlers come back afterwards (an ignored
+    signal stays ignored; a command run from another thread leaves signals alone)."""
     _received.clear()
-    try:
-        previous = {signum: signal.signal(signum, _raise_stopped) for signum in _STOPPING
-                    if signal.getsignal(signum) is not signal.SIG_IGN}  # an ignored signal stays ignored
-    except ValueError:  # not the main thread (a command run from a thread): leave signals alone
+    with handling(_raise_stopped):
         yield
-        return
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
 
 
 def debugging() -> bool:
@@ -143,8 +134,7 @@ def _stopped(exc: BaseException) -> int:
     signum = exc.signum if isinstance(exc, Stopped) else signal.SIGINT
     if debugging():
         traceback.print_exception(exc)
-    name = signal.Signals(signum).name
-    typer.echo(f"error: {_STOPPING.get(signum, 'stopped')} ({name})", err=True)
+    typer.echo(stop_line(signum), err=True)
     return 128 + signum
 
 
@@ -153,9 +143,9 @@ app = typer.Typer(
     cls=_OneLineErrors,
     help="Grasp affordances from point clouds: what an object is for, where and how to grasp it.",
     epilog=("Exit codes: 0 done, 1 aborted, 2 bad usage, 3 bad input or an unwritable output, 4 the computation "
-            "failed (or an unexpected error: --debug shows its traceback), 5 some items of a batch failed (each is "
-            "listed; the others' results were written), 130 and 143 stopped by SIGINT or SIGTERM (files being "
-            "written are removed, never left half-written)."),
+            "failed (or an unexpected error: --debug shows its traceback), 5 some items of a batch or messages of a "
+            "bag failed or were skipped (each is listed; the others' results were written), 130 and 143 stopped by "
+            "SIGINT or SIGTERM (files being written are removed, never left half-written)."),
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,

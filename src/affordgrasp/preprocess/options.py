@@ -83,24 +83,33 @@ class PreprocessOptions:
         box leaves about one in ten thousand cubes with three), and must neither hide under a
         table nor widen the object's outline.
     object_height_m
-        Metres: points farther than this above a plane stand on it (the object). Twice
-        ``plane_distance_m``, like ``below_distance_m``, so that the table's own noise does not
-        count as an object and widen its footprint.
+        Metres: points farther than this above a plane stand on it (the object; a support needs
+        ``min_object_points`` of them). Twice ``plane_distance_m``, like ``below_distance_m``,
+        so that the table's own noise does not count as an object.
     min_object_points
         A support needs at least this many points standing on it: with none, the plane is all
         there is (a face of the object seen squarely, or a bare table). Three, as few as the
         later steps can still be told about (``min_points`` then decides what is usable).
-    near_height_m, min_standing_fraction
-        A support has at least ``min_standing_fraction`` of the points more than
-        ``near_height_m`` (metres) above it standing on it (more than ``object_height_m``). A
-        thin layer on a table (a tray's floor, a plate, a mat: a few millimetres, spread to
-        about 7 mm by the sensor's noise) belongs to the support, hence 7.5 mm, half-way between
-        the band and ``object_height_m``; above it an object rises steeply, so that its points
-        between 7.5 and 10 mm are a 2.5 mm strip of its sides, while a plane that skims a thin
-        object's faces at a slant (a thin block lies within a few millimetres of many planes)
-        has much of the object in that slab. Six tenths: a tray whose walls are 2 cm high, seen
-        from 30-60 degrees, keeps more, a plane skimming a 2-3 cm block fewer (see
-        ``benchmarks/support_plane.py``; both lie close to it).
+    near_height_m
+        Metres: the object's outline, for the surround and past-the-top tests, is every point (in
+        surfaces) more than this above the plane. Above a thin layer that belongs to the support
+        (a tray's floor, a plate, a mat: a few millimetres, spread to about 7 mm by the sensor's
+        noise), hence 7.5 mm, half-way between the band and ``object_height_m``; the table's own
+        noise (1.2-1.9 mm at 0.6-1 m) reaches it in fewer than one point in 10,000. Not only
+        what clears ``object_height_m``: an object lying flat and low (a knife, a toothbrush,
+        scissors, 1-2 cm high) has much of itself under 10 mm, and the walls that ring a shallow
+        tray's floor rise from it past 7.5 mm first.
+    min_standing_fraction
+        With a share above 0, a support also has at least that share of the points more than
+        ``near_height_m`` above it standing on it (more than ``object_height_m``): a plane that
+        skims a thin object's faces at a slant (a thin block lies within a few millimetres of
+        many planes) has much of the object between the two, an object that rises steeply only
+        a strip of its sides. Off (0) by default: an object lying flat and low, or a floor (a
+        bin's, 9 mm thick), puts its own top or floor between them once the sensor's noise
+        spreads it, so the slab cannot tell it from a skimming plane. At 0.6, on every 2nd view
+        of the 62-object built-in set, it refused the true table under 3 % of the scenes (a
+        knife, a toothbrush, scissors, a bin) to refuse a face in 0.5 % of the objects alone
+        (see ``benchmarks/support_plane.py``); it suits scenes without low objects.
     surround_sectors
         Equal directions (sectors of 360 / n degrees) around the object's centre in the image
         (as the viewpoint sees it), in which ``min_surround_fraction`` looks for the plane.
@@ -175,7 +184,7 @@ class PreprocessOptions:
     surface_cell_m: float = 0.02
     surface_cell_points: int = 3
     near_height_m: float = 0.0075
-    min_standing_fraction: float = 0.6
+    min_standing_fraction: float = 0.0
     surround_sectors: int = 12
     min_surround_fraction: float = 0.5
     footprint_quantile: float = 0.95

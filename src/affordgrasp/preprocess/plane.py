@@ -6,20 +6,23 @@ Every hypothesis is drawn at once from ``rng`` and scored, in batches until
 only if it holds at least ``min_plane_fraction`` of the points, is seen from the viewpoint at an
 angle of at least ``min_view_angle_deg``, *and* most of the points off it
 (``min_viewpoint_side_fraction``) lie on the viewpoint's side. The best candidate is refined by
-least squares (SVD of its inliers), must pass the same test again, and is then a support only
-with all of this evidence (:func:`support_evidence`), measured on every point:
+least squares (SVD of its inliers) and must pass the same test again. When it fails (an
+object's own face can hold more points than the table in view, a bin's floor over the table
+around the bin, and then has the table on its far side), the best candidate under it is tried
+in the same way, up to ``_MAX_PLANES`` planes. The plane is then a support only with all of
+this evidence (:func:`support_evidence`), measured on every point:
 
 - *one side*: at most ``max_below_fraction`` of the points off the plane lie more than
   ``below_distance_m`` under it, in surfaces (``surface_cell_m``). A camera above a table
   cannot see under it; a face of an object has the object's other faces behind it.
-- *something stands on it*: at least ``min_object_points`` points, and ``min_standing_fraction``
-  of those more than ``near_height_m`` above it, rise more than ``object_height_m`` above it,
-  in surfaces. A plane that
-  skims a thin object's faces at a slant has the rest of the object close to it.
-- *around the object*: in the image, the plane shows past the object's outline (by
-  ``surround_margin_m``) in at least ``min_surround_fraction`` of ``surround_sectors`` equal
-  directions around it. A table seen in a crop of the object extends past it on every side
-  (even behind it, past the part the object hides); a face of a concave object (the floor of a
+- *something stands on it*: at least ``min_object_points`` points rise more than
+  ``object_height_m`` above it, in surfaces (and, with ``min_standing_fraction`` set, that
+  share of those more than ``near_height_m`` above it: off by default, see its description).
+- *around the object*: in the image, the plane shows past the object's outline (of every point
+  more than ``near_height_m`` above it, in surfaces; by ``surround_margin_m``) in at least
+  ``min_surround_fraction`` of ``surround_sectors`` equal directions around it. A table seen
+  in a crop of the object extends past it on every side (even behind it, past the part the
+  object hides); a face of a concave object (the floor of a
   tray, a pan or a bowl) is ringed by the object's own walls, and a face beside the rest of the
   object covers one side at most.
 - *past the object's top*: where the plane shows past the object, the object's outline stands,
@@ -52,7 +55,14 @@ def find_support_plane(
 ) -> tuple[SupportPlane | None, str]:
     """The support plane of ``points`` seen from ``viewpoint`` (both metres, one frame; points
     (n, 3), viewpoint (3,)), its normal towards the viewpoint, or None; and the step's detail
-    line, which says why when there is none."""
+    line, which says why when there is none.
+
+    The largest candidate is tried first. When, refined, it has too many points on its far side
+    (a face of the object, such as a bin's floor, holding more points than the table around
+    it), the largest candidate under it is tried next (:func:`_under`: the rejected plane lies
+    above it, not across it), up to ``_MAX_PLANES`` planes in all; hypotheses are scored until
+    that candidate too would have been drawn with ``ransac_confidence``.
+    """
     n = len(points)
     band = options.plane_distance_m
     triplets = rng.integers(0, n, size=(options.ransac_iterations, 3))
@@ -66,38 +76,50 @@ def find_support_plane(
     offsets = -np.einsum("ij,ij->i", normals, anchors)
     scorers = points if n <= options.ransac_score_points else points[
         rng.choice(n, options.ransac_score_points, replace=False)]
-    batches: list[_PlaneTests] = []
-    best_share = 0.0
-    for first in range(0, len(normals), _RANSAC_BATCH):
-        part = slice(first, first + _RANSAC_BATCH)
-        batches.append(_test_supports(scorers, normals[part], offsets[part], anchors[part], viewpoint, options))
-        held = batches[-1].inliers[batches[-1].supports]
-        best_share = max(best_share, held.max(initial=0) / len(scorers))
-        if first + _RANSAC_BATCH >= ransac_draws(best_share, options.ransac_confidence):
+    search = _Search(scorers, normals, offsets, anchors, viewpoint, options)
+    rejected: list[str] = []
+    faces: list[NDArray[np.float64]] = []  # points of the rejected planes, which a support lies under
+    while len(rejected) < _MAX_PLANES:
+        tests, eligible = search.until_certain(faces)
+        if not eligible.any():
             break
-    tests = _PlaneTests(*(np.concatenate(column) for column in zip(*batches, strict=True)))
-    tried = f"{len(tests.supports)} of {len(normals)} hypotheses"
-    if not tests.supports.any():
-        return None, f"no support plane: {_why_no_support(tests, len(scorers), options)} ({tried})"
-
-    best = int(np.argmax(np.where(tests.supports, tests.inliers, -1)))
-    members = points[np.abs(points @ tests.normals[best] + tests.offsets[best]) < band]
-    centroid = members.mean(axis=0)
-    normal = np.linalg.svd(members - centroid, full_matrices=False)[2][-1]
-    # The refined plane must pass the same test, on every point: a hypothesis through noisy
-    # points can put an obliquely seen face on the wrong side of the viewpoint.
-    refined = _test_supports(points, normal[None], np.array([-normal @ centroid]), centroid[None], viewpoint, options)
-    if not refined.supports[0]:
-        reason = _why_no_support(refined, n, options)
-        return None, f"no support plane: the best candidate, refined by least squares, fails: {reason}"
-    plane = SupportPlane(normal=refined.normals[0], offset_m=float(refined.offsets[0]))
-    evidence = support_evidence(points, plane, viewpoint, options)
-    found = (f"plane with {refined.inliers[0] / n:.1%} of the points within {band * 1e3:g} mm: normal "
-             f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), "
-             f"offset {plane.offset_m:.3f} m")
-    if evidence.reason is not None:
-        return None, f"no support plane: the best candidate ({found}) is not clearly a support: {evidence.reason}"
-    return plane, f"{found}; {evidence.summary} ({tried})"
+        best = int(np.argmax(np.where(eligible, tests.inliers, -1)))
+        members = points[np.abs(points @ tests.normals[best] + tests.offsets[best]) < band]
+        centroid = members.mean(axis=0)
+        normal = np.linalg.svd(members - centroid, full_matrices=False)[2][-1]
+        # The refined plane must pass the same test, on every point: a hypothesis through noisy
+        # points can put an obliquely seen face on the wrong side of the viewpoint.
+        refined = _test_supports(points, normal[None], np.array([-normal @ centroid]), centroid[None], viewpoint,
+                                 options)
+        under = _under(faces, refined.normals, refined.offsets, options)[0]
+        # The face is what the refined plane holds: a hypothesis can straddle two surfaces closer
+        # than the band (a bin's floor and the table), its members mostly the lower one.
+        face = points[np.abs(points @ refined.normals[0] + refined.offsets[0]) < band]
+        face = face if len(face) else members
+        faces.append(face[:: max(1, len(face) // _FACE_POINTS)])
+        if not refined.supports[0] or not under:
+            why = (_why_no_support(refined, n, options) if not refined.supports[0]
+                   else "it does not lie under the larger plane refused before it")
+            rejected.append(f", refined by least squares, fails: {why}")
+            continue
+        plane = SupportPlane(normal=refined.normals[0], offset_m=float(refined.offsets[0]))
+        evidence = support_evidence(points, plane, viewpoint, options)
+        found = (f"plane with {refined.inliers[0] / n:.1%} of the points within {band * 1e3:g} mm: normal "
+                 f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), "
+                 f"offset {plane.offset_m:.3f} m")
+        if evidence.reason is None:
+            below = f", under {len(rejected)} larger plane(s) that are not supports" if rejected else ""
+            return plane, f"{found}; {evidence.summary}{below} ({search.tried})"
+        # Only the refined test's failure (many points on the plane's far side) sends the search
+        # under the plane: looking under every plane the evidence refuses too finds, in objects
+        # alone, more planes of theirs that pass, and no more tables under objects (measured
+        # with benchmarks/support_plane.py).
+        rejected.append(f" ({found}) is not clearly a support: {evidence.reason}")
+        break
+    if not rejected:
+        return None, f"no support plane: {_why_no_support(tests, len(scorers), options)} ({search.tried})"
+    more = f"; nor are the {len(rejected) - 1} candidate(s) under it" if len(rejected) > 1 else ""
+    return None, f"no support plane: the best candidate{rejected[0]}{more}"
 
 
 class SupportEvidence(NamedTuple):
@@ -169,10 +191,14 @@ def support_evidence(
             f"nothing clearly stands on it ({n_standing} of the {n_rising} points more than "
             f"{options.near_height_m * 1e3:g} mm above it rise more than {options.object_height_m * 1e3:g} mm; "
             f"a plane skimming the object's faces has the rest of the object close to it)"))
+    # The object's outline is all of it that rises past a thin layer on the plane (near_height_m),
+    # not only what stands clear of it: a low object (a knife lying flat) has much of itself
+    # under object_height_m, and the walls of a shallow tray ring its floor from near_height_m up.
+    rising = _in_surfaces(points, height > options.near_height_m, options)
     # The image plane through the object's centre: directions from the viewpoint, divided by
     # their depth along the central line of sight (a pinhole image up to scale). Only the
     # object's points and the plane's are projected.
-    rays_object, rays_plane = points[standing] - viewpoint, points[on_plane] - viewpoint
+    rays_object, rays_plane = points[rising] - viewpoint, points[on_plane] - viewpoint
     axis = rays_object.mean(axis=0)
     axis /= np.linalg.norm(axis)
     across = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -193,7 +219,7 @@ def support_evidence(
     surround = float(np.count_nonzero(shown) / sectors)
     # How high the object's outline stands where the plane shows past it, against the object's
     # top: the outermost points of each sector (beyond its reach quantile).
-    lift = height[standing][np.flatnonzero(rays_object @ axis > 0)]
+    lift = height[rising][np.flatnonzero(rays_object @ axis > 0)]
     outer = radius_object >= reach[sector_object]
     outline = _grouped_quantile(lift[outer], sector_object[outer], sectors, 0.5)
     top = float(np.quantile(lift, options.footprint_quantile))
@@ -269,6 +295,11 @@ def _grouped_quantile(
 
 # Plane hypotheses scored between two checks of the RANSAC stopping bound.
 _RANSAC_BATCH = 64
+# Planes tried as the support, each under the ones before: the largest, and up to two under it
+# (an object's floor or top over the table, and a step or a mat between them).
+_MAX_PLANES = 3
+# Points of a rejected plane kept to test whether a later candidate lies under it.
+_FACE_POINTS = 500
 
 
 def ransac_draws(share: float, confidence: float) -> float:
@@ -290,6 +321,67 @@ class _PlaneTests(NamedTuple):
     offsets: NDArray[np.float64]
     large: NDArray[np.bool_]
     steep: NDArray[np.bool_]
+
+
+class _Search:
+    """Plane hypotheses (rows of ``normals``, ``offsets``, ``anchors``) scored on ``scorers`` in
+    batches of ``_RANSAC_BATCH``, only as many as the RANSAC stopping bound asks for."""
+
+    def __init__(
+        self,
+        scorers: NDArray[np.float64],
+        normals: NDArray[np.float64],
+        offsets: NDArray[np.float64],
+        anchors: NDArray[np.float64],
+        viewpoint: NDArray[np.float64],
+        options: PreprocessOptions,
+    ) -> None:
+        self._scorers, self._normals, self._offsets, self._anchors = scorers, normals, offsets, anchors
+        self._viewpoint, self._options = viewpoint, options
+        self._batches: list[_PlaneTests] = []
+        self._scored = 0
+
+    @property
+    def tried(self) -> str:
+        """How many hypotheses have been scored, of how many drawn."""
+        return f"{self._scored} of {len(self._normals)} hypotheses"
+
+    def until_certain(self, over: list[NDArray[np.float64]]) -> tuple[_PlaneTests, NDArray[np.bool_]]:
+        """The tests of the hypotheses scored so far, and which of them are eligible: candidates
+        under every one of the rejected planes' points ``over`` (:func:`_under`). Scores more
+        hypotheses until a plane holding the share of the largest eligible one would have been
+        drawn with ``ransac_confidence`` (with none eligible: all of them)."""
+        options = self._options
+        while True:
+            if self._batches:
+                tests = _PlaneTests(*(np.concatenate(column) for column in zip(*self._batches, strict=True)))
+                eligible = tests.supports & _under(over, tests.normals, tests.offsets, options)
+                share = tests.inliers[eligible].max(initial=0) / len(self._scorers)
+                done = self._scored >= len(self._normals)
+                if done or self._scored >= ransac_draws(share, options.ransac_confidence):
+                    return tests, eligible
+            part = slice(self._scored, self._scored + _RANSAC_BATCH)
+            self._batches.append(_test_supports(self._scorers, self._normals[part], self._offsets[part],
+                                                self._anchors[part], self._viewpoint, options))
+            self._scored = min(self._scored + _RANSAC_BATCH, len(self._normals))
+
+
+def _under(
+    faces: list[NDArray[np.float64]], normals: NDArray[np.float64], offsets: NDArray[np.float64],
+    options: PreprocessOptions,
+) -> NDArray[np.bool_]:
+    """(m,) for each plane (rows of ``normals``, ``offsets``, viewpoint on the positive side),
+    whether it lies under every one of ``faces`` ((k_i, 3) metres each, points of planes found
+    not to be supports): the face's median point more than the band above it, and more than
+    ``min_viewpoint_side_fraction`` of its points not more than the band under it (a face an
+    object stands on, not one that crosses it)."""
+    band = options.plane_distance_m
+    under = np.ones(len(normals), dtype=bool)
+    for face in faces:
+        heights = face @ normals.T + offsets
+        under &= (np.median(heights, axis=0) > band) & (
+            (heights > -band).mean(axis=0) > options.min_viewpoint_side_fraction)
+    return under
 
 
 def _test_supports(

@@ -51,9 +51,13 @@ try:  # the SQLite binding of rosbags' ROS 2 reader (the standard sqlite3 module
     from apsw import Error as _SQLiteError
 except ImportError:
     _SQLiteError = sqlite3.Error
+try:  # what rosbags expands zstd-compressed ROS 2 bag files and messages with
+    from compression.zstd import ZstdError as _ZstdError
+except ImportError:
+    from backports.zstd import ZstdError as _ZstdError
 # What rosbags raises on a damaged bag or message.
 _READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, _SQLiteError, sqlite3.Error,
-                OSError, ValueError, KeyError, IndexError, struct.error, EOFError, OverflowError,
+                _ZstdError, OSError, ValueError, KeyError, IndexError, struct.error, EOFError, OverflowError,
                 AssertionError)  # rosbags asserts on damaged bags
 
 
@@ -142,7 +146,8 @@ class BagReadResult:
     """
 
     def __init__(self, path: Path, cloud_topic: str, image_topic: str | None, ros_version: int, messages: int,
-                 image_stamps_ns: list[tuple[int, int]], image_skips: list[SkippedMessage], max_lag_ns: int) -> None:
+                 image_stamps_ns: list[tuple[int, int]], image_skips: list[SkippedMessage], max_lag_ns: int,
+                 checked: _Checked) -> None:
         self.path = path
         self.cloud_topic = cloud_topic
         self.image_topic = image_topic
@@ -155,6 +160,7 @@ class BagReadResult:
         self._image_stamps = [stamp for stamp, _ in ordered]
         self._image_ordinals = [ordinal for _, ordinal in ordered]
         self._max_lag_ns = max_lag_ns
+        self._checked = checked
 
     def __repr__(self) -> str:
         return (f"BagReadResult({str(self.path)!r}, cloud_topic={self.cloud_topic!r}, "
@@ -173,9 +179,10 @@ class BagReadResult:
     def __iter__(self) -> Iterator[BagObservation]:
         self.skipped[:] = self._image_skips
         with ExitStack() as stack:
-            reader = stack.enter_context(_open(self.path))
+            reader = stack.enter_context(_open(self.path, self._checked))
             clouds = _connections(reader, self.cloud_topic, _CLOUD_TYPE, self.path)
-            images = None if not self._image_stamps else _ImageCursor(self.path, self.image_topic, stack)
+            images = None if not self._image_stamps else _ImageCursor(self.path, self.image_topic, stack,
+                                                                      self._checked)
             for index, (connection, log_time_ns, raw) in enumerate(_messages(reader, clouds, self.path)):
                 stamp_ns = None
                 try:
@@ -200,9 +207,9 @@ class _ImageCursor:
     earlier one than the last read starts the stream again.
     """
 
-    def __init__(self, path: Path, topic: str, stack: ExitStack) -> None:
+    def __init__(self, path: Path, topic: str, stack: ExitStack, checked: _Checked) -> None:
         self._path = path
-        self._reader = stack.enter_context(_open(path))
+        self._reader = stack.enter_context(_open(path, checked))
         self._connections = _connections(self._reader, topic, _IMAGE_TYPE, path)
         self._stream: Iterator[tuple[Any, int, bytes]] | None = None
         self._position = -1
@@ -223,14 +230,35 @@ class _ImageCursor:
         return image
 
 
-@contextlib.contextmanager
-def _open(path: Path) -> Iterator[AnyReader]:
-    """The bag open for reading, or CloudFormatError naming it."""
+# (file, device, inode, size, modification time ns) of each file a bag's pre-check read.
+_Checked = tuple[tuple[str, int, int, int, int], ...]
+
+
+def _checked_files(path: Path) -> list[tuple[Path, Any]]:
+    """The files of a bag that have a pre-check, each with its check."""
     if path.suffix == ".bag" and path.is_file():  # what AnyReader reads as ROS 1
-        check_bag1(path)
-    for storage in [path] if path.is_file() else sorted(path.glob("*.mcap")) if path.is_dir() else []:
-        if storage.suffix == ".mcap":
-            check_mcap(storage)
+        return [(path, check_bag1)]
+    # rosbags opens the storage files a ROS 2 bag's metadata names, as the plugin it names, so
+    # every file of the directory is checked that opens with the MCAP magic, whatever its name.
+    storages = [path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else []
+    return [(storage, check_mcap) for storage in storages if storage.name != "metadata.yaml"]
+
+
+def _signature(files: list[tuple[Path, Any]]) -> _Checked:
+    stats = [(str(file), os.stat(file)) for file, _ in files]
+    return tuple((name, st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) for name, st in stats)
+
+
+@contextlib.contextmanager
+def _open(path: Path, checked: _Checked | None = None) -> Iterator[AnyReader]:
+    """The bag open for reading, or CloudFormatError naming it.
+
+    The pre-checks run unless ``checked`` is the signature of the files they passed and the
+    files are unchanged since: one read of a bag checks it once, however often it is reopened
+    (expanding a bz2 chunk costs as much as reading it).
+    """
+    if checked is None or _signature_or_none(path) != checked:
+        _check(path)
     default = get_typestore(Stores.ROS2_HUMBLE)  # for ROS 2 storage files without type definitions
     try:
         reader = AnyReader([path], default_typestore=default)
@@ -241,6 +269,25 @@ def _open(path: Path) -> Iterator[AnyReader]:
         yield reader
     finally:
         reader.close()
+
+
+def _check(path: Path) -> _Checked:
+    """Run the pre-checks of a bag's files; their signature from before the checks."""
+    files = _checked_files(path)
+    try:
+        signature = _signature(files)
+    except OSError as exc:
+        raise CloudFormatError(f"{path}: expected a readable bag, got {describe_error(exc)}") from None
+    for file, check in files:
+        check(file)
+    return signature
+
+
+def _signature_or_none(path: Path) -> _Checked | None:
+    try:
+        return _signature(_checked_files(path))
+    except OSError:
+        return None
 
 
 def describe_error(exc: BaseException) -> str:
@@ -417,7 +464,9 @@ def read_bag(path: str | os.PathLike[str], *, cloud_topic: str, image_topic: str
     Raises
     ------
     CloudFormatError
-        The bag is missing or cannot be read, or a topic is missing or of another type.
+        The bag is missing or cannot be read, or a topic is missing or of another type, or it is
+        damaged: a length or position past its end, or a compressed chunk that does not expand
+        to the size it states (at most :data:`~affordgrasp.ros._bag_check.MAX_CHUNK_BYTES`).
     InputError
         ``max_image_lag_s`` is negative or not finite.
     """
@@ -428,7 +477,8 @@ def read_bag(path: str | os.PathLike[str], *, cloud_topic: str, image_topic: str
         raise CloudFormatError(f"{path}: no such bag")
     stamps: list[tuple[int, int]] = []
     skips: list[SkippedMessage] = []
-    with _open(path) as reader:
+    checked = _check(path)
+    with _open(path, checked) as reader:
         clouds = _connections(reader, cloud_topic, _CLOUD_TYPE, path)
         if image_topic is not None:
             images = _connections(reader, image_topic, _IMAGE_TYPE, path)
@@ -445,4 +495,4 @@ def read_bag(path: str | os.PathLike[str], *, cloud_topic: str, image_topic: str
         ros_version = 2 if reader.is2 else 1
         messages = sum(int(c.msgcount) for c in clouds)
     return BagReadResult(path, cloud_topic, image_topic, ros_version, messages, stamps, skips,
-                         round(max_image_lag_s * _NS_PER_S))
+                         round(max_image_lag_s * _NS_PER_S), checked)

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import signal
-from collections.abc import Iterator
 from typing import Any
 
 import uvicorn
 
+from affordgrasp._signals import STOP_SIGNALS, handling
 from affordgrasp.service.app import create_app
 from affordgrasp.service.settings import ServiceSettings
 
@@ -46,22 +45,16 @@ def uvicorn_config(settings: ServiceSettings, app: Any, *, log_level: str = "inf
     )
 
 
-@contextlib.contextmanager
-def _stopping_is_the_servers() -> Iterator[None]:
+def _stopped_already(signum: int, frame: Any) -> None:
+    """The signal uvicorn raises again once it has stopped on it: nothing more to do."""
+
+
+def _stopping_is_the_servers() -> contextlib.AbstractContextManager[bool]:
     """While the server runs, SIGTERM and SIGINT are its to handle: uvicorn stops gracefully and
     then raises the signal again for the handlers it found, which this makes no-ops (a graceful
-    stop is the normal end of a service, not an interruption of it)."""
-    try:
-        previous = {signum: signal.signal(signum, lambda signum, frame: None)
-                    for signum in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:  # not the main thread: uvicorn does not install handlers there either
-        yield
-        return
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+    stop is the normal end of a service, not an interruption of it). Outside the main thread
+    nothing changes; uvicorn does not install handlers there either."""
+    return handling(_stopped_already, STOP_SIGNALS)
 
 
 def serve(settings: ServiceSettings, *, log_level: str = "info") -> None:
