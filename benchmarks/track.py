@@ -15,11 +15,23 @@ Figures:
   ``Pipeline.predict`` on the same frames (every ``--cold-every``-th frame, the baseline);
 * the volumetric IoU of the tracked model with a cold fit of the same frame (same pre-processed
   cloud) on every ``--iou-every``-th frame, and, for scale, the IoU of two cold fits of that
-  frame with different seeds (every ``--cold-every``-th frame);
+  frame with different seeds (every ``--cold-every``-th frame). A cold fit draws random
+  subsets (of the points, of the free space), so two cold fits of one cloud differ by a few
+  percent of IoU, and so does any model compared with one of them. Hence also a *reference*
+  on every ``--ref-every``-th frame: the medoid of ``--ref-fits`` cold fits with other seeds
+  (the one with the highest summed IoU with the others), against which both the tracked model
+  and a plain cold fit of the frame are scored. More iterations, EM rounds or points per cold
+  fit do not make it more repeatable: the fits then spread further along the unseen depth of
+  a single view;
+* a calibration measured in the run (``python -m timeit "sum(range(1000000))"``'s best of 5,
+  before, half-way and after the sequence) and the median time scaled to the 28 ms the
+  benchmarks' machine reads when quiet; the same in CPU time (the process's, all threads:
+  what one core has to do), scaled by the calibration loop's own CPU time;
 * a second sequence that shows one object, then another from the same camera path
   (``--switch-object``): the frames after the switch until a cold fit re-detects it.
 
-Run: ``python benchmarks/track.py [--object coffee_mug] [--frames 300] [--switch-object ceramic_bowl]``.
+Run: ``python benchmarks/track.py [--object coffee_mug] [--frames 300] [--switch-object ceramic_bowl]``
+(``--cache DIR`` keeps the rendered frames for the next run with the same settings).
 """
 
 from __future__ import annotations
@@ -31,7 +43,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import pickle  # noqa: E402
 import time  # noqa: E402
+import timeit  # noqa: E402
+from pathlib import Path  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -120,6 +135,44 @@ def render_sequence(names: list[str], frames_each: list[int], seed: int, scale: 
     return out
 
 
+QUIET_CALIBRATION_MS = 28.0  # benchmarks/README.md, machine B: 27-29 ms
+
+
+def calibration_ms() -> tuple[float, float]:
+    """``python -m timeit "sum(range(1000000))"``'s figure (best of 5 runs of 10 loops, ms per
+    loop) and the median CPU time of one loop, ms."""
+    wall = 1e3 * min(timeit.repeat("sum(range(1000000))", number=10, repeat=5)) / 10
+    cpu = []
+    for _ in range(10):
+        start = time.process_time()
+        sum(range(1000000))
+        cpu.append(time.process_time() - start)
+    return wall, 1e3 * float(np.median(cpu))
+
+
+def reference_fit(fitted, options, seed: int, n_fits: int):
+    """The medoid of ``n_fits`` cold fits of the frame's pre-processed cloud (other seeds)."""
+    fits = [fit_superquadric(fitted.points_m, fitted.viewpoint_m, fitted.support_plane, options=options,
+                             rng=np.random.default_rng(seed + 100_000 * (j + 1))) for j in range(n_fits)]
+    agreement = [sum(volumetric_iou(a, b, np.random.default_rng(0)) for b in fits if b is not a) for a in fits]
+    return fits[int(np.argmax(agreement))]
+
+
+def rendered(names: list[str], frames_each: list[int], seed: int, cache: Path | None) -> list[Frame]:
+    """:func:`render_sequence`, kept in ``cache`` (a folder) when one is given."""
+    if cache is None:
+        return render_sequence(names, frames_each, seed)
+    path = cache / f"track-{'-'.join(names)}-{'-'.join(map(str, frames_each))}-{seed}.pkl"
+    if path.exists():
+        with path.open("rb") as stream:
+            return pickle.load(stream)
+    frames = render_sequence(names, frames_each, seed)
+    cache.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as stream:
+        pickle.dump(frames, stream)
+    return frames
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--object", default="coffee_mug")
@@ -128,13 +181,17 @@ def main() -> None:
     parser.add_argument("--switch-frames", type=int, default=40, help="frames of the switching sequence")
     parser.add_argument("--cold-every", type=int, default=10, help="time Pipeline.predict on every k-th frame")
     parser.add_argument("--iou-every", type=int, default=3, help="compare with a cold fit on every k-th frame")
+    parser.add_argument("--ref-every", type=int, default=6, help="compare with a reference fit on every k-th frame")
+    parser.add_argument("--ref-fits", type=int, default=5, help="cold fits whose medoid is the reference")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cache", type=Path, default=None, help="folder keeping the rendered frames")
     args = parser.parse_args()
 
     clock = time.perf_counter()
-    frames = render_sequence([args.object], [args.frames], args.seed)
+    frames = rendered([args.object], [args.frames], args.seed, args.cache)
     half = args.switch_frames // 2
-    switching = render_sequence([args.object, args.switch_object], [half, args.switch_frames - half], args.seed + 1)
+    switching = rendered([args.object, args.switch_object], [half, args.switch_frames - half], args.seed + 1,
+                         args.cache)
     print(f"rendered {len(frames) + len(switching)} frames in {time.perf_counter() - clock:.0f} s; "
           f"median {int(np.median([len(f.points_m) for f in frames]))} points per frame")
 
@@ -146,7 +203,9 @@ def main() -> None:
         tracker.update(frame.points_m, colors_rgb=frame.colors_rgb, image=frame.rgb, **common)
     tracker.reset()
 
-    track_s, track_cpu_s, paths, reused, ious, floor = [], [], [], [], [], []
+    calibrations = [calibration_ms()]
+    track_s, track_cpu_s, paths, reused, ious, floor, followed = [], [], [], [], [], [], []
+    ref_tracked, ref_cold = [], []
     predict_s, predict_cpu_s = [], []
     stages: dict[str, list[float]] = {}
     for k, frame in enumerate(frames):
@@ -158,16 +217,26 @@ def main() -> None:
             stages.setdefault(stage, []).append(seconds)
         paths.append(result.tracking.path)
         reused.append(result.tracking.reused)
+        plane_step = [s for s in result.fitted.preprocessed.steps if s.name == "support_plane"]
+        followed.append(bool(plane_step) and "plane followed" in plane_step[0].detail)
+        if k == len(frames) // 2:
+            calibrations.append(calibration_ms())
         if k % args.cold_every == 0:
             start, cpu = time.perf_counter(), time.process_time()
             pipeline.predict(frame.points_m, colors_rgb=frame.colors_rgb, image=frame.rgb,
                              rng=np.random.default_rng(k), **common)
             predict_s.append(time.perf_counter() - start)
             predict_cpu_s.append(time.process_time() - cpu)
-        if k % args.iou_every:
-            continue
         fitted = result.fitted
         options = pipeline.options.fit
+        if k % args.ref_every == 0 and k > 0:  # frame 0 is a cold fit itself
+            reference = reference_fit(fitted, options, k, args.ref_fits)
+            ref_tracked.append(volumetric_iou(fitted.superquadric, reference, np.random.default_rng(0)))
+            plain = fit_superquadric(fitted.points_m, fitted.viewpoint_m, fitted.support_plane, options=options,
+                                     rng=np.random.default_rng(k + 20_000))
+            ref_cold.append(volumetric_iou(plain, reference, np.random.default_rng(0)))
+        if k % args.iou_every:
+            continue
         cold = fit_superquadric(fitted.points_m, fitted.viewpoint_m, fitted.support_plane, options=options,
                                 rng=np.random.default_rng(k))
         ious.append(volumetric_iou(fitted.superquadric, cold, np.random.default_rng(0)))
@@ -176,11 +245,19 @@ def main() -> None:
                                      rng=np.random.default_rng(k + 10_000))
             floor.append(volumetric_iou(other, cold, np.random.default_rng(0)))
 
+    calibrations.append(calibration_ms())
+    calibration, calibration_cpu = (float(np.median(c)) for c in zip(*calibrations, strict=True))
     track_ms = 1e3 * np.array(track_s)
     warm = np.array([p == "warm" for p in paths])
     carried = np.array(["regions" in r for r in reused])
     print(f"\n{args.object}, {len(frames)} frames, one thread")
+    print(f"calibration         {', '.join(f'{c[0]:.1f}' for c in calibrations)} ms (timeit, before, half-way, after); "
+          f"CPU {calibration_cpu:.1f} ms a loop")
     print(f"Tracker.update      median {np.median(track_ms):6.1f} ms, 90th percentile {np.percentile(track_ms, 90):6.1f} ms")
+    print(f"  scaled to a {QUIET_CALIBRATION_MS:g} ms calibration: wall {np.median(track_ms) * QUIET_CALIBRATION_MS / calibration:.1f} ms, "
+          f"CPU {1e3 * np.median(track_cpu_s) * QUIET_CALIBRATION_MS / calibration_cpu:.1f} ms")
+    print(f"  support plane followed from the frame before on {int(np.sum(followed))} frames, searched on "
+          f"{len(followed) - int(np.sum(followed))}")
     print(f"  warm frames       {warm.sum()} (median {np.median(track_ms[warm]):.1f} ms); "
           f"grasps carried on {carried.sum()} (median {np.median(track_ms[carried]):.1f} ms)"
           if carried.any() else f"  warm frames       {warm.sum()}")
@@ -191,6 +268,12 @@ def main() -> None:
     print(f"IoU tracked vs cold fit of the frame ({len(ious)} frames): median {np.median(ious):.3f}, 10th percentile "
           f"{np.percentile(ious, 10):.3f}; two cold fits (other seeds, {len(floor)} frames): median "
           f"{np.median(floor):.3f}")
+    if ref_tracked:
+        print(f"IoU with the reference (medoid of {args.ref_fits} cold fits, {len(ref_tracked)} frames): tracked median "
+              f"{np.median(ref_tracked):.3f} (10th percentile {np.percentile(ref_tracked, 10):.3f}); a cold fit of the "
+              f"frame median {np.median(ref_cold):.3f} (10th percentile {np.percentile(ref_cold, 10):.3f})")
+    print(f"  Tracker.update / Pipeline.predict: wall {np.median(track_ms) / (1e3 * np.median(predict_s)):.3f}, "
+          f"CPU {np.median(track_cpu_s) / np.median(predict_cpu_s):.3f}")
 
     tracker.reset()
     switch_at = half

@@ -150,7 +150,7 @@ def test_predict_a_ros1_bag_with_images_writes_a_result_bag(small_builtin, tmp_p
     out = tmp_path / "grasps.bag"
     result = runner.invoke(app, ["predict", "--bag", str(bag), "--cloud-topic", CLOUDS, "--image-topic", IMAGES,
                                  "--room", "kitchen", "--out-bag", str(out), "--model", "none", "--json"])
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 5, result.output  # the truncated message was skipped; the others are written
     lines = _payloads(result.stdout)
     assert [line["index"] for line in lines] == [0, 1, 2]
     for line, (_, _, frame, _) in zip(lines, MESSAGES, strict=True):

@@ -202,3 +202,95 @@ def cup_grasps(pipeline, cup_frames):
     result = pipeline.predict(points, viewpoint=np.zeros(3), support_plane=plane, room="kitchen")
     assert result.grasps.before
     return result.grasps, result.fitted.superquadric
+
+
+def _table_scene(tilt_deg: float, roll_rad: float = 0.3, seed: int = 0):
+    from tests.preprocess.scenes import object_on_table
+
+    return object_on_table(np.random.default_rng(seed), tilt_rad=np.radians(tilt_deg), roll_rad=roll_rad)
+
+
+def _plane_step(result):
+    return next(step for step in result.fitted.preprocessed.steps if step.name == "support_plane")
+
+
+def _angle_deg(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.asarray(a) @ np.asarray(b), -1.0, 1.0))))
+
+
+def test_the_support_plane_is_followed_from_the_frame_before(pipeline):
+    tracker = pipeline.tracker()
+    scenes = [_table_scene(45.0, 0.30, seed=0), _table_scene(46.5, 0.32, seed=1)]
+    results = [tracker.update(scene.points_m, viewpoint=np.zeros(3), room="kitchen") for scene in scenes]
+    assert "followed" not in _plane_step(results[0]).detail  # the first frame searches
+    assert "plane followed" in _plane_step(results[1]).detail
+    for result, scene in zip(results, scenes):
+        plane = result.fitted.support_plane
+        assert _angle_deg(plane.normal, scene.normal) < 1.0
+        assert abs(plane.offset_m - scene.offset_m) < 0.003
+
+
+def test_a_plane_that_moved_too_far_is_searched_for_again(pipeline):
+    tracker = pipeline.tracker()
+    tracker.update(_table_scene(45.0, seed=0).points_m, viewpoint=np.zeros(3), room="kitchen")
+    moved = _table_scene(62.0, seed=1)  # the table tilted 17 degrees in one frame
+    result = tracker.update(moved.points_m, viewpoint=np.zeros(3), room="kitchen")
+    detail = _plane_step(result).detail
+    assert "did not hold" in detail and "plane followed" not in detail
+    assert _angle_deg(result.fitted.support_plane.normal, moved.normal) < 1.0
+
+
+def test_without_a_table_the_search_runs_on_every_frame(pipeline):
+    from tests.preprocess.scenes import object_on_table
+
+    tracker = pipeline.tracker()
+    for seed in range(2):
+        scene = object_on_table(np.random.default_rng(seed), shape="sphere", with_table=False)
+        result = tracker.update(scene.points_m, viewpoint=np.zeros(3), room="kitchen")
+        assert result.fitted.support_plane is None
+        assert "followed" not in _plane_step(result).detail and "did not hold" not in _plane_step(result).detail
+
+
+@given(turn_deg=st.floats(0.0, 3.0), lift_m=st.floats(-0.01, 0.01), seed=st.integers(0, 3))
+def test_following_a_nearby_plane_lands_on_the_table(turn_deg, lift_m, seed):
+    from affordgrasp.pipeline.tracking import _follow_plane
+
+    scene = _table_scene(45.0, seed=seed)
+    preprocess_options = pipeline_options().preprocess
+    axis = np.cross(scene.normal, [1.0, 0.0, 0.0])
+    turn = Rotation.from_rotvec(np.radians(turn_deg) * axis / np.linalg.norm(axis)).as_matrix()
+    start = SupportPlane(normal=turn @ scene.normal, offset_m=scene.offset_m + lift_m)
+    share = float(np.mean(np.abs(scene.points_m @ scene.normal + scene.offset_m) < preprocess_options.plane_distance_m))
+    plane, detail = _follow_plane(scene.points_m, np.zeros(3), start, share, preprocess_options, TrackOptions())
+    assert plane is not None, detail
+    assert _angle_deg(plane.normal, scene.normal) < 0.5
+    assert abs(plane.offset_m - scene.offset_m) < 0.002
+
+
+@given(turn_deg=st.floats(12.0, 40.0), seed=st.integers(0, 3))
+def test_following_a_plane_turned_too_far_gives_up(turn_deg, seed):
+    from affordgrasp.pipeline.tracking import _follow_plane
+
+    scene = _table_scene(45.0, seed=seed)
+    preprocess_options = pipeline_options().preprocess
+    axis = np.cross(scene.normal, [1.0, 0.0, 0.0])
+    turn = Rotation.from_rotvec(np.radians(turn_deg) * axis / np.linalg.norm(axis)).as_matrix()
+    # The last frame's plane, turned about the table's centre (where the object stands).
+    centre = np.array([0.0, 0.0, 0.8])
+    normal = turn @ scene.normal
+    start = SupportPlane(normal=normal, offset_m=-float(normal @ centre))
+    plane, detail = _follow_plane(scene.points_m, np.zeros(3), start, 0.5, preprocess_options, TrackOptions())
+    assert plane is None and detail
+
+
+def test_plane_options_are_checked():
+    with pytest.raises(InputError, match="plane_search_m"):
+        TrackOptions(plane_search_m=0.0)
+    with pytest.raises(InputError, match="max_plane_share_drop"):
+        TrackOptions(max_plane_share_drop=1.5)
+
+
+def pipeline_options():
+    from affordgrasp.pipeline.core import PipelineOptions
+
+    return PipelineOptions()

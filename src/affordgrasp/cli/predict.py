@@ -236,6 +236,9 @@ def predict_command(
                                    "alone) or a model file (from train attributes)."),
     reasoner: ReasonerName = REASONER,
     hand: str = HAND,
+    grasp_ranker: Path = input_file_option(None, "--grasp-ranker",
+                                           help="Re-rank the first grasp regions by a ranking learnt from executed "
+                                                "grasps (from train grasps; with --cloud or --bag)."),
     units: Units = UNITS,
     viewpoint: str | None = VIEWPOINT,
     seed: int = seed_option(),
@@ -256,7 +259,9 @@ def predict_command(
         mode = _mode(ctx)
         _check_format(grasp_format, mode, out=out, out_bag=out_bag)
         _check_paths(cloud=cloud, image=image, scene=scene, batch=batch, bag=bag, kb_path=kb_path, model=model,
-                     out=out, out_bag=out_bag)
+                     out=out, out_bag=out_bag, grasp_ranker=grasp_ranker)
+        if mode == "--batch" and grasp_ranker is not None:
+            raise InputError("expected --grasp-ranker with --cloud or --bag, got it with --batch")
         if mode == "--batch":
             with _batch_spec(kb_path, model, reasoner, hand) as spec:
                 _batch(spec, executor(executor_name, workers, ray_address), batch, out, room, seed, json_output)
@@ -266,7 +271,9 @@ def predict_command(
         support_plane, up_m = parse_plane(plane), None if up is None else parse_point(up, option="--up")
         given_viewpoint = None if viewpoint is None else parse_point(viewpoint)
         crop, scene_image = _image(image), _image(scene)
+        ranker = None if grasp_ranker is None else _grasp_ranker(grasp_ranker)
         pipeline = _pipeline(kb_path, model, reasoner, hand, units, find_plane=not no_plane)
+        pipeline.grasp_ranker = ranker
         if mode == "--bag":
             _bag(pipeline, bag, cloud_topic=cloud_topic, image_topic=image_topic, out_bag=out_bag,
                  ros_version=ros_version, storage=(storage or Storage.sqlite3).value, room=room,
@@ -320,12 +327,19 @@ def _write_grasps(result: Any, grasp_format: GraspFormatName, hand: Any, out: Pa
         console.print(f"{count} grasps ({grasp_format.value}) -> {out}", markup=False, soft_wrap=True)
 
 
+def _grasp_ranker(path: Path) -> Any:
+    from affordgrasp.pipeline.ranking import load_grasp_ranker
+
+    return load_grasp_ranker(path)
+
+
 def _check_paths(*, cloud: Path | None, image: Path | None, scene: Path | None, batch: Path | None,
-                 bag: Path | None, kb_path: Path | None, model: str, out: Path | None, out_bag: Path | None) -> None:
+                 bag: Path | None, kb_path: Path | None, model: str, out: Path | None, out_bag: Path | None,
+                 grasp_ranker: Path | None = None) -> None:
     """Before any work: no output names an input, and --out can be written (the views are not
     computed only to find that out at the end)."""
     inputs = {"--cloud": cloud, "--image": image, "--scene": scene, "--batch": batch, "--bag": bag, "--kb": kb_path,
-              "--model": None if model in (SHIPPED, NO_MODEL) else Path(model)}
+              "--model": None if model in (SHIPPED, NO_MODEL) else Path(model), "--grasp-ranker": grasp_ranker}
     refuse_overwriting_inputs(inputs, {"--out": out, "--out-bag": out_bag}, replaced_whole=("--out-bag",))
     check_output_file(out)
 
@@ -448,8 +462,13 @@ def _bag(pipeline: Any, bag: Path, *, cloud_topic: str, image_topic: str | None,
     cloud_skips = sum(s.topic == cloud_topic for s in observations.skipped)
     summary = (f"{predicted} of {observations.messages} messages predicted ({cloud_skips} skipped, {len(failed)} failed"
                + (f", {len(observations.skipped) - cloud_skips} images skipped" if image_topic else "") + ")"
-               + (f" -> {out_bag}" if out_bag else ""))
+               + (f" -> {out_bag}" if out_bag else "")
+               + ("; each skipped or failed message is listed above" if observations.skipped or failed else ""))
     (err_console if json_output else console).print(summary, markup=False, soft_wrap=True)
+    # As with --batch: the results of the other messages are written, and the exit code says that
+    # some are missing (a skipped image leaves its cloud predicted without the image).
+    if observations.skipped or failed:
+        raise typer.Exit(EXIT_PARTIAL)
 
 
 def _bag_line(observation: Any, result: Any, json_output: bool) -> None:

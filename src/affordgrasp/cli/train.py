@@ -1,4 +1,5 @@
-"""``affordgrasp train``: attribute heads on frozen backbone features, and the model shipped in the package."""
+"""``affordgrasp train``: attribute heads on frozen backbone features, the model shipped in the package, and the
+grasp-region ranking learnt from simulated grasps."""
 
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from affordgrasp.cli._common import (
     refuse_overwriting_inputs,
     reported_errors,
     schema,
+    simulated_views,
     staged_progress,
 )
 from affordgrasp.cli._options import (
@@ -35,6 +37,7 @@ from affordgrasp.cli._options import (
     RAY_ADDRESS,
     WORKERS,
     ExecutorName,
+    SimSplit,
     json_option,
     output_file_option,
     output_folder_option,
@@ -45,7 +48,8 @@ from affordgrasp.datasets.builtin import DEFAULT_DIR
 from affordgrasp.errors import DatasetError
 from affordgrasp.perception.augment import DEFAULT_COPIES as AUGMENT_COPIES
 
-train_app = typer.Typer(help="Train attribute heads, or regenerate the model shipped in the package.",
+train_app = typer.Typer(help="Train attribute heads, regenerate the model shipped in the package, or learn the "
+                             "grasp ranking from simulated grasps.",
                         no_args_is_help=True)
 app.add_typer(train_app, name="train")
 
@@ -171,3 +175,60 @@ def train_shipped(
         err_console.print(f"error: expected the regenerated files to equal those in {target}, got "
                           f"{', '.join(differ)} different", markup=False, soft_wrap=True)
         raise typer.Exit(EXIT_FAILED)
+
+
+@train_app.command("grasps")
+def train_grasps(
+    sim: bool = typer.Option(False, "--sim", help="Learn from grasps executed in PyBullet (the Franka hand)."),
+    data: Path = typer.Option(Path(DEFAULT_DIR), "--data", file_okay=False,
+                              help="Built-in data set folder (built first when absent)."),
+    out: Path = output_file_option(..., "--out", help="Grasp ranker file to write (JSON)."),
+    split: SimSplit = typer.Option(SimSplit.train, "--split", help="The objects to learn from."),
+    objects: list[str] = typer.Option(None, "--object", help="Only this object (repeatable)."),
+    every: int = typer.Option(3, "--every", min=1, help="Every N-th view of each object."),
+    limit: int = typer.Option(None, "--limit", min=1, help="Only the first N views (a quick run)."),
+    pool: int = typer.Option(5, "--pool", min=1,
+                             help="Regions per view executed, and re-ranked by the learnt ranker."),
+    seed: int = seed_option("Seed of the data set's build (when absent) and of every view's prediction."),
+    json_output: bool = json_option(),
+) -> None:
+    """Learn the ranking of the grasp regions from the robot's own grasps: the first regions after
+    the affordance constraint of each view executed in simulation, held or not; writes a ranker
+    for `predict --grasp-ranker` and scores it leaving one object out (success@1, policy and learnt)."""
+    from affordgrasp.evaluation.sim.learn import LearnOptions, collect_outcomes, leave_one_object_out, train_ranker
+    from affordgrasp.errors import InputError
+    from affordgrasp.pipeline.core import Pipeline
+
+    start = time.perf_counter()
+    with reported_errors():
+        if not sim:
+            raise InputError("expected --sim (the grasps' outcomes come from the simulation), got none")
+        refuse_overwriting_inputs({"--data": data}, {"--out": out})
+    with reported_errors(), output_folder(out.parent):
+        check_output_file(out)  # before the grasps are simulated, not after
+        options = LearnOptions(pool=pool, seed=seed)
+        dataset = built_dataset(data, seed)
+        views = simulated_views(dataset, split, objects, every, limit)
+        with progress_bar() as progress:
+            outcomes = collect_outcomes(dataset, views, Pipeline(hand="franka_hand"), options=options,
+                                        progress=staged_progress(progress))
+        ranker = train_ranker(outcomes, options=options,
+                              training={"data": str(dataset.root), "split": split.value, "every": every,
+                                        "seed": seed})
+        loo = leave_one_object_out(outcomes, options=options) if len(set(outcomes.obj.tolist())) > 1 else None
+        ranker.save(out)
+    summary = {"ranker": str(out), "views": len(views), "views_failed": [list(v) for v in outcomes.views_failed],
+               "grasps": int(outcomes.usable.sum()), "held": int(outcomes.held.sum()), "pool": pool,
+               "weights": dict(zip(ranker.to_dict()["features"], ranker.coef_.tolist(), strict=True)),
+               "leave_one_object_out": loo, "seconds": round(time.perf_counter() - start, 1)}
+    if json_output:
+        print_json(summary)
+        return
+    console.print(f"wrote {out}: learnt from {summary['grasps']} grasps ({summary['held']} held) on "
+                  f"{len(views)} views ({summary['seconds']:.0f} s)", markup=False, soft_wrap=True)
+    if loo is not None:
+        console.print(f"leave one object out, {loo['views']} views of {loo['objects']} objects: success@1 "
+                      f"{100 * loo['policy_success_at_1']:.1f} % by the policy, "
+                      f"{100 * loo['learnt_success_at_1']:.1f} % learnt", markup=False, soft_wrap=True)
+    if outcomes.views_failed:
+        err_console.print(f"{len(outcomes.views_failed)} view(s) without grasps; --json says why", markup=False)

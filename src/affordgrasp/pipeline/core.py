@@ -35,6 +35,7 @@ from affordgrasp.errors import DegenerateCloudError, InputError
 from affordgrasp._checks import check_cloud
 from affordgrasp.geometry.plane import SupportPlane
 from affordgrasp.preprocess import Preprocessed, PreprocessOptions, preprocess
+from affordgrasp.preprocess.clean import PlaneSearch
 from affordgrasp.knowledge.kb import KnowledgeBase
 from affordgrasp.perception.backbone import Backbone, BackboneOutput
 from affordgrasp.perception.perceiver import AttributePerceiver, PerceptionOptions
@@ -42,6 +43,7 @@ from affordgrasp.pipeline.result import PredictionResult, TrackingInfo
 
 if TYPE_CHECKING:  # the heads import scikit-learn, which costs a second at start-up
     from affordgrasp.perception.heads import AttributeModel
+    from affordgrasp.pipeline.ranking import GraspRanker
     from affordgrasp.pipeline.tracking import TrackOptions, Tracker
 
 __all__ = ["FittedCloud", "GraspPlan", "Pipeline", "PipelineOptions", "PreparedCloud", "fit_cloud", "plan_grasps",
@@ -200,8 +202,10 @@ def prepare_cloud(
     preprocess_options: PreprocessOptions | None = PreprocessOptions(),
     fit_options: FitOptions | None = None,
     rng: np.random.Generator,
+    plane_search: PlaneSearch | None = None,
 ) -> PreparedCloud:
-    """The pre-processing half of :func:`fit_cloud` (arguments as there)."""
+    """The pre-processing half of :func:`fit_cloud` (arguments as there; ``plane_search`` as
+    for :func:`~affordgrasp.preprocess.clean.preprocess`)."""
     start = time.perf_counter()
     if preprocess_options is None:
         prepared = None
@@ -210,7 +214,7 @@ def prepare_cloud(
     else:
         prepared = preprocess(
             points, colors_rgb=colors_rgb, viewpoint=viewpoint, support_plane=support_plane,
-            options=preprocess_options, rng=rng,
+            options=preprocess_options, rng=rng, plane_search=plane_search,
         )
         points_m, viewpoint_m = prepared.points_m, prepared.viewpoint_m
         support_plane = prepared.support_plane
@@ -271,7 +275,12 @@ def _pipeline_fit() -> FitOptions:
     # Stopping LM at a relative cost change of 1e-3 instead of 1e-5 left the median IoU and the
     # share above 0.8 unchanged on 100 single-view protocol clouds (with and without outliers)
     # and the median residual on the built-in views, and cut the fit on real views by 40 %.
-    return FitOptions(relative_tolerance=1e-3)
+    # A tracked frame's warm fit on 900 points instead of 400: on 60 rendered frames of the
+    # built-in cereal box its shape moved 1.1 mm instead of 1.7 mm (RMS) from frame to frame, so
+    # the carried candidates and grasps stayed valid on 98 % of the frames instead of 68 %. Its
+    # rounds then stop after 3 LM iterations instead of 5: on 120 frames the same IoU with a
+    # reference fit of each frame (median 0.964, as a cold fit's 0.966), 25 % less time.
+    return FitOptions(relative_tolerance=1e-3, warm_points=900, warm_iterations=3)
 
 
 @dataclass(frozen=True)
@@ -316,11 +325,15 @@ class Pipeline:
     hand : HandProfile or str
         The end-effector (a profile or the name of a packaged one).
     options : PipelineOptions
+    grasp_ranker : GraspRanker, optional
+        A ranking learnt from executed grasps (:mod:`affordgrasp.pipeline.ranking`) that
+        re-orders the first regions after the affordance constraint; without it they keep the
+        thesis's order.
     """
 
     def __init__(self, kb: KnowledgeBase | None = None, *, model: AttributeModel | None = None,
                  backbone: Backbone | None = None, hand: HandProfile | str = "icub",
-                 options: PipelineOptions = PipelineOptions()) -> None:
+                 options: PipelineOptions = PipelineOptions(), grasp_ranker: GraspRanker | None = None) -> None:
         if kb is None:  # the shipped model: heads and the knowledge base learnt from what they say
             from affordgrasp.knowledge.store import load_shipped_kb
             from affordgrasp.perception.heads import load_shipped_model
@@ -340,6 +353,9 @@ class Pipeline:
         self.kb = kb
         self.hand = hand if isinstance(hand, HandProfile) else load_hand(hand)
         self.options = options
+        if grasp_ranker is not None and not hasattr(grasp_ranker, "coef_"):
+            raise InputError("expected a fitted grasp ranker, got one that was never fitted")
+        self.grasp_ranker = grasp_ranker
 
     @property
     def model(self) -> AttributeModel | None:
@@ -446,10 +462,18 @@ class Pipeline:
         contain = scoring.contain_affordance in prediction.holds
         grasps = None if carried is None else carried(contain)
         if grasps is None:
+            # The hand must clear both the model's surface (the unseen side) and the observed cloud
+            # (where the model falls short of the object): on 64 simulated views this cut the
+            # approaches that collide from 62 % to 57 % of the top 5, at no cost in time.
+            obstacles_m = np.concatenate([candidates.points_m, fitted.points_m])
             grasps = constrained_grasps(candidates, fitted.superquadric, self.hand, contain=contain,
                                         support_plane=fitted.support_plane, up=up, frame_id=frame_id,
+                                        cloud_m=obstacles_m,
                                         region_options=self.options.regions, slab_options=self.options.slabs,
                                         pose_options=self.options.poses, scoring=scoring)
+        if self.grasp_ranker is not None:  # idempotent, so grasps carried from a frame before may pass again
+            grasps = self.grasp_ranker.rerank(grasps, superquadric=fitted.superquadric, hand=self.hand,
+                                              candidates_m=candidates.points_m)
         timings["regions"] = time.perf_counter() - clock
         timings["total"] = time.perf_counter() - start
         return PredictionResult(name, frame_id, fitted, candidates, observation, prediction, grasps,

@@ -14,6 +14,11 @@ what the last frame found and, on the next cloud:
   has turned or moved, beyond the tolerances of :class:`TrackOptions` since the reference
   (the side the camera sees, and so the observed points among the candidates, has changed),
   or after ``TrackOptions.max_carried_frames`` frames.
+* **support plane**: the last frame's plane is followed to this cloud (a few robustly
+  weighted least-squares steps from it, then the inlier, turn and side tests of
+  :class:`TrackOptions`) instead of a RANSAC search; the search runs when it does not hold (the
+  camera or the table moved too much, the table left the view), and on the first frame.
+  The pre-processing report's plane step says which.
 * **image features**: while the crop barely changes (same size, nearly the same pixels), the
   backbone's output for the previous crop is used again.
 
@@ -48,6 +53,8 @@ from affordgrasp.perception.backbone import Backbone, BackboneOutput
 from affordgrasp.perception.perceiver import AttributePerceiver
 from affordgrasp.pipeline.core import Pipeline, feature_pool, prepare_cloud
 from affordgrasp.pipeline.result import PredictionResult, TrackingInfo
+from affordgrasp.preprocess.options import PreprocessOptions
+from affordgrasp.preprocess.plane import find_support_plane
 
 __all__ = ["TrackOptions", "Tracker"]
 
@@ -92,6 +99,17 @@ class TrackOptions:
         ``image_size_change`` (a fraction) from those of the crop they were computed on, and
         its mean absolute pixel difference from that crop, on 32 x 32 thumbnails, is at most
         ``image_tolerance`` of the full range.
+    plane_search_m
+        The last frame's support plane is followed from the points within this distance of
+        it: a camera that turns 2 degrees moves a table seen at 0.6-1 m by 2-3.5 cm, far
+        beyond the plane's band, but seldom this far off near the object.
+    max_plane_turn_rad
+        The followed plane holds only if its normal turned by at most this angle from the last
+        frame's (the camera turns a few degrees a frame at most).
+    max_plane_share_drop
+        ... and if the share of the points it holds fell by at most this fraction of the last
+        frame's share; otherwise the table no longer fills the view as it did, and RANSAC
+        searches again.
     """
 
     min_overlap: float = 0.6
@@ -106,14 +124,17 @@ class TrackOptions:
     max_carried_frames: int = 30
     image_tolerance: float = 0.05
     image_size_change: float = 0.05
+    plane_search_m: float = 0.03
+    max_plane_turn_rad: float = math.radians(5.0)
+    max_plane_share_drop: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("min_overlap", "max_inlier_drop", "image_tolerance", "image_size_change"):
+        for name in ("min_overlap", "max_inlier_drop", "image_tolerance", "image_size_change", "max_plane_share_drop"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise InputError(f"expected {name} in [0, 1], got {value!r}")
         for name in ("overlap_distance_m", "inlier_sigmas", "max_residual_ratio", "max_jump_m", "max_surface_change_m",
-                     "max_view_change_rad"):
+                     "max_view_change_rad", "plane_search_m", "max_plane_turn_rad"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise InputError(f"expected {name} > 0, got {value!r}")
@@ -224,6 +245,7 @@ class Tracker:
         self.last_: PredictionResult | None = None
         self._centroid: NDArray[np.float64] | None = None
         self._reference: _Reference | None = None
+        self._plane: tuple[SupportPlane, float] | None = None  # the last plane found, its share of the points
         self._rng = np.random.default_rng(self.seed)
         if self._features is not None:
             self._features.clear()
@@ -242,7 +264,7 @@ class Tracker:
             self._features.prefetch(image)  # beside the pre-processing and the fit
         prepared = prepare_cloud(points, colors_rgb=colors_rgb, viewpoint=viewpoint, complete=complete,
                                  support_plane=support_plane, preprocess_options=pipeline.options.preprocess,
-                                 fit_options=pipeline.options.fit, rng=rng)
+                                 fit_options=pipeline.options.fit, rng=rng, plane_search=self._search_plane)
         centroid = prepared.points_m.mean(axis=0)
         model, path, reason = self._fit(prepared.points_m, centroid, prepared.viewpoint_m, prepared.support_plane, rng)
         fitted = prepared.with_fit(model)
@@ -291,6 +313,20 @@ class Tracker:
         self.last_, self._centroid = result, centroid  # only a frame that went through counts
         self.frames_ += 1
         return result
+
+    def _search_plane(self, points_m: NDArray[np.float64], viewpoint_m: NDArray[np.float64],
+                      options: PreprocessOptions, rng: np.random.Generator) -> tuple[SupportPlane | None, str]:
+        """The pre-processing's plane step: the last frame's plane followed, or else RANSAC."""
+        why = ""
+        if self._plane is not None:
+            plane, detail = _follow_plane(points_m, viewpoint_m, *self._plane, options, self.options)
+            if plane is not None:
+                self._plane = (plane, _plane_share(points_m, plane, options))
+                return plane, detail
+            why = f" (the previous frame's plane did not hold: {detail})"
+        plane, detail = find_support_plane(points_m, viewpoint_m, options, rng)
+        self._plane = None if plane is None else (plane, _plane_share(points_m, plane, options))
+        return plane, detail + why
 
     def _fit(self, points_m: NDArray[np.float64], centroid: NDArray[np.float64],
              viewpoint_m: NDArray[np.float64] | None, plane: SupportPlane | None,
@@ -349,6 +385,82 @@ class Tracker:
         if reasons:
             logger.debug("frame %d: candidates, cues and regions found again (%s)", self.frames_, ", ".join(reasons))
         return bool(reasons)
+
+
+def _plane_share(points_m: NDArray[np.float64], plane: SupportPlane, options: PreprocessOptions) -> float:
+    return float(np.mean(np.abs(plane.signed_distance(points_m)) < options.plane_distance_m))
+
+
+_FOLLOW_POINTS = 2000
+
+
+def _follow_plane(points_m: NDArray[np.float64], viewpoint_m: NDArray[np.float64], last: SupportPlane,
+                  last_share: float, options: PreprocessOptions,
+                  track: TrackOptions) -> tuple[SupportPlane | None, str]:
+    """The support plane of this frame's ``points_m`` ((n, 3) metres) followed from the last
+    frame's ``last`` (which held the share ``last_share`` of its points), its normal towards
+    ``viewpoint_m``; or None and why not.
+
+    Tukey-weighted least squares on the points within a shrinking band of the current
+    estimate (``plane_search_m``, halved down to twice the plane's band): the table dominates
+    the band, the few object points in it lose their weight as the band narrows. Then the
+    inliers are refined as RANSAC's best candidate is (SVD) and tested: as large as the last
+    frame's plane (``max_plane_share_drop``), turned by at most ``max_plane_turn_rad``, seen
+    steeply enough, with most off-plane points on the viewpoint's side: the tests RANSAC's
+    candidates pass. The evidence that it is a support and not a face of the object
+    (:func:`~affordgrasp.preprocess.plane.support_evidence`) is the last frame's: a plane this
+    close to it, holding as much of the view, is the same table.
+    """
+    band = options.plane_distance_m
+    normal, offset = last.normal, last.offset_m
+    width = track.plane_search_m
+    # Every k-th point steers the estimate (a few thousand pin a plane far below the band);
+    # all of them make the inliers.
+    sample = points_m[:: max(1, len(points_m) // _FOLLOW_POINTS)]
+    while True:
+        distance = sample @ normal + offset
+        near = np.abs(distance) < width
+        if np.count_nonzero(near) < options.min_plane_points:
+            return None, f"fewer than {options.min_plane_points} points within {width * 1e3:g} mm of it"
+        weights = (1.0 - (distance[near] / width) ** 2) ** 2
+        centroid = weights @ sample[near] / weights.sum()
+        offsets = sample[near] - centroid
+        normal = np.linalg.eigh((offsets * weights[:, None]).T @ offsets)[1][:, 0]
+        offset = -float(normal @ centroid)
+        if width <= 2 * band:
+            break
+        width = max(width / 2, 2 * band)
+    distance = points_m @ normal + offset
+    members = np.abs(distance) < band
+    n, n_members = len(points_m), int(np.count_nonzero(members))
+    if n_members < options.min_plane_points:
+        return None, f"{n_members} points within {band * 1e3:g} mm of it"
+    centroid = points_m[members].mean(axis=0)
+    normal = np.linalg.svd(points_m[members] - centroid, full_matrices=False)[2][-1]
+    offset = -float(normal @ centroid)
+    height = float(normal @ viewpoint_m + offset)
+    if height < 0:
+        normal, offset, height = -normal, -offset, -height
+    distance = points_m @ normal + offset
+    members = np.abs(distance) < band
+    share = float(np.mean(members))
+    turn = math.acos(float(np.clip(normal @ last.normal, -1.0, 1.0)))
+    n_off = n - int(np.count_nonzero(members))
+    above = int(np.count_nonzero(distance >= band))
+    least = max(options.min_plane_fraction, (1.0 - track.max_plane_share_drop) * last_share)
+    if share < least:
+        return None, f"{share:.1%} of the points within {band * 1e3:g} mm of it (< {least:.1%})"
+    if turn > track.max_plane_turn_rad:
+        return None, f"it turned {math.degrees(turn):.1f} deg (> {math.degrees(track.max_plane_turn_rad):g})"
+    if height < math.sin(math.radians(options.min_view_angle_deg)) * float(np.linalg.norm(viewpoint_m - centroid)):
+        return None, f"it is seen at less than {options.min_view_angle_deg:g} deg from the viewpoint"
+    if above <= options.min_viewpoint_side_fraction * n_off:
+        return None, f"{above} of the {n_off} points off it are on the viewpoint's side"
+    plane = SupportPlane(normal=normal, offset_m=offset)
+    return plane, (f"plane with {share:.1%} of the points within {band * 1e3:g} mm: normal "
+                   f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), offset "
+                   f"{plane.offset_m:.3f} m; the previous frame's plane followed (turned "
+                   f"{math.degrees(turn):.1f} deg), no RANSAC search")
 
 
 def _surface_change_m(old: Superquadric, new: Superquadric) -> float:

@@ -44,6 +44,7 @@ and :mod:`~affordgrasp.preprocess.filters`; this module runs them in order and c
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -62,6 +63,10 @@ logger = logging.getLogger(__name__)
 
 _DEFAULTS = PreprocessOptions()
 
+# (points_m (n, 3), viewpoint_m (3,), options, rng) -> (plane or None, the step's detail line)
+PlaneSearch = Callable[[NDArray[np.float64], NDArray[np.float64], PreprocessOptions, np.random.Generator],
+                       tuple[SupportPlane | None, str]]
+
 
 def preprocess(
     points: ArrayLike,
@@ -71,6 +76,7 @@ def preprocess(
     support_plane: SupportPlane | None = None,
     options: PreprocessOptions = _DEFAULTS,
     rng: np.random.Generator,
+    plane_search: PlaneSearch | None = None,
 ) -> Preprocessed:
     """Clean an observed object cloud (see the module docstring for the steps).
 
@@ -91,6 +97,10 @@ def preprocess(
         Thresholds; see :class:`PreprocessOptions`.
     rng
         Source of all randomness (RANSAC); equal generators give equal results.
+    plane_search
+        Stands in for :func:`~affordgrasp.preprocess.plane.find_support_plane` (same arguments
+        and return), e.g. to follow the plane of an earlier frame of a sequence; only used when
+        no ``support_plane`` is given.
 
     Raises
     ------
@@ -144,7 +154,7 @@ def preprocess(
     n_in = len(pts)
     if options.remove_plane:
         if support_plane is None:
-            plane, detail = find_support_plane(pts, viewpoint, options, rng)
+            plane, detail = (plane_search or find_support_plane)(pts, viewpoint, options, rng)
         else:
             plane, detail = support_plane, "given plane"
         if plane is not None:
