@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from typer.testing import CliRunner
@@ -26,12 +28,19 @@ def test_demo_trains_predicts_and_writes_the_report(small_builtin, tmp_path):
     assert index.is_file() and "lemon" in index.read_text() and (out / "plotly.min.js").is_file()
     for o in summary["objects"]:
         assert o["best_with_room"] and o["timings_s"]["total"] > 0
-    again = runner.invoke(app, args)  # models reused, summary printed
-    assert again.exit_code == 0, again.output
-    assert "models reused" in again.stdout and "report:" in again.stdout
-    if find_chromium() is None:
-        pytest.skip("Debian's chromium is not installed (make test installs it when run as root)")
-    check = check_report(index)
+    with ThreadPoolExecutor(max_workers=1) as browser:
+        # Chromium renders a copy of this report (the run below writes the folder again) while
+        # the run below computes: the two overlap instead of adding up.
+        checked = None
+        if find_chromium() is not None:
+            shutil.copytree(out, tmp_path / "checked")
+            checked = browser.submit(check_report, tmp_path / "checked" / "index.html")
+        again = runner.invoke(app, args)  # models reused, summary printed
+        assert again.exit_code == 0, again.output
+        assert "models reused" in again.stdout and "report:" in again.stdout
+        if checked is None:
+            pytest.skip("Debian's chromium is not installed (make test installs it when run as root)")
+        check = checked.result()
     assert check.console_errors == ()
     assert check.rendered_views == 2  # one 3-D view per held-out object at 45 degrees
 

@@ -205,7 +205,7 @@ def test_loo_result_carries_the_metrics_the_tables_and_the_json(tmp_path):
     assert summary["headline"]["balanced_top1"] == headline.balanced_top1.to_dict()
     assert set(summary["attribute_accuracy"]["shape"]) >= {"head", "superquadric", "fused"}
     tuned = summary["folds"][0]["tuned"]
-    assert len(tuned["scores"]) == 12 and {"label_free_weight", "irregular_residual"} <= set(tuned)
+    assert len(tuned["scores"]) == 24 and {"label_free_weight", "irregular_residual", "class_prior"} <= set(tuned)
     assert result.thesis.n_test_views == 21 and result.timing.total_s > 0.0
 
     written = write_loo_outputs(result, tmp_path / "out")

@@ -83,12 +83,20 @@ def test_a_candidate_scales_the_label_free_weights_and_sets_the_residual():
 
 def test_the_grid_prefers_the_defaults_on_ties():
     candidates = TuningGrid().candidates(PerceptionOptions())
-    assert len(candidates) == 12
+    assert len(candidates) == 24 and len(set(candidates)) == 24
     default = PerceptionOptions().shape_rules.irregular_residual
     closest = min(TuningGrid().irregular_residual, key=lambda r: abs(math.log(r / default)))
-    assert candidates[0] == Candidate(1.0, closest)
+    assert candidates[0] == Candidate(1.0, closest) == Candidate(1.0, closest, "balanced")
+    # Every balanced candidate comes before every training-prior one.
+    assert [c.class_prior for c in candidates] == ["balanced"] * 12 + ["training"] * 12
+    assert candidates[12] == Candidate(1.0, closest, "training") and candidates[12].perceptual == candidates[0]
+    assert len(TuningGrid(class_prior=("training",)).candidates()) == 12
     with pytest.raises(InputError, match="irregular_residual"):
         TuningGrid(irregular_residual=())
+    with pytest.raises(InputError, match="class_prior"):
+        TuningGrid(class_prior=("uniform",))
+    with pytest.raises(InputError, match="class_prior"):
+        Candidate(1.0, 0.12, "frequent")
 
 
 def _labelled(shape: str, affordance: str, name: str) -> LabelledObservation:
@@ -116,6 +124,27 @@ def test_tuning_scores_candidates_by_inner_balanced_top1_and_picks_the_best():
     with pytest.raises(InputError, match="one set of views per candidate"):
         tune(SCHEMA, candidates, [useful], groups, primary)
 
+
+def test_tuning_chooses_the_class_prior_on_the_inner_folds():
+    # One container among hand-over objects, the shape a weak cue: the inner folds score the
+    # training prior higher here, and the fold keeps it; where both score alike, the balanced
+    # prior (the preferred candidate) stays.
+    objects = [("cup", "to_contain", "cylinder"), ("ball", "to_hand_over", "round"), ("toy", "to_hand_over", "round"),
+               ("block", "to_hand_over", "round"), ("brick", "to_hand_over", "cylinder"),
+               ("duck", "to_hand_over", "cylinder")]
+    groups = [g for g, _, _ in objects for _ in range(2)]
+    primary = [a for _, a, _ in objects for _ in range(2)]
+    views = [_labelled(shape, a, f"{g}_{k}") for g, a, shape in objects for k in range(2)]
+    balanced = cross_validated_balanced_top1(SCHEMA, views, groups, primary, class_prior="balanced")
+    training = cross_validated_balanced_top1(SCHEMA, views, groups, primary, class_prior="training")
+    assert training > balanced
+    candidates = (Candidate(1.0, 0.12, "balanced"), Candidate(1.0, 0.12, "training"))
+    result = tune(SCHEMA, candidates, [views, views], groups, primary, folds=3)
+    assert result.scores == (balanced, training) and result.chosen == candidates[1]
+    assert result.to_dict()["class_prior"] == "training"
+    same = [_labelled("box", a, f"{g}_{k}") for g, a, _ in objects for k in range(2)]
+    tie = tune(SCHEMA, candidates, [same, same], groups, primary, folds=3)
+    assert tie.scores[0] == tie.scores[1] and tie.chosen == candidates[0]
 
 def test_bayes_ranking_is_the_order_predict_gives():
     labelled = [_labelled(s, a, f"v{k}") for k, (s, a) in enumerate(

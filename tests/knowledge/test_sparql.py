@@ -177,8 +177,11 @@ def test_a_query_past_its_memory_is_stopped(graph):
 
 
 @pytest.mark.skipif(not hasattr(signal, "setitimer"), reason="the worker's own timer needs setitimer")
-def test_a_worker_left_alone_ends_itself(graph):
+def test_a_worker_left_alone_ends_itself(graph, monkeypatch):
     # What happens when the parent cannot stop it (killed itself): the worker's timer ends it.
+    # The timer is the query's time plus a grace the worker gives its parent; a shorter grace
+    # (the forked worker inherits it) only shortens the wait for the same SIGALRM.
+    monkeypatch.setattr(sparql, "_STOP_GRACE_S", 0.5)
     context = multiprocessing.get_context("fork")
     receiver, sender = context.Pipe(duplex=False)
     worker = context.Process(target=sparql._worker, args=(sender, graph, CARTESIAN, None, QueryOptions(timeout_s=0.5)))

@@ -35,6 +35,17 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+# The server's first lines: on Linux, have the kernel send it SIGTERM should the test process
+# die without stopping it (prctl PR_SET_PDEATHSIG), as it may be started before its tests.
+_PRELUDE = """import sys
+if sys.platform.startswith("linux"):
+    import ctypes, signal
+    ctypes.CDLL(None).prctl(1, int(signal.SIGTERM), 0, 0, 0)
+from affordgrasp.cli import main
+main()
+"""
+
+
 class Server:
     """``affordgrasp serve`` in a subprocess on 127.0.0.1."""
 
@@ -45,7 +56,7 @@ class Server:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         with open(log, "wb") as stream:
             self.process = subprocess.Popen(
-                [sys.executable, "-c", "from affordgrasp.cli import main; main()", "serve", "--port", str(self.port), *args,
+                [sys.executable, "-c", _PRELUDE, "serve", "--port", str(self.port), *args,
                  "--log-level", "warning"], stdout=stream, stderr=subprocess.STDOUT, env=env)
 
     def wait_ready(self) -> None:

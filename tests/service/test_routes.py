@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import jsonschema
 import numpy as np
@@ -33,6 +34,15 @@ def test_health_ready_and_docs(app_client):
     assert ready.status_code == 200 and ready.json()["status"] == "ready"
     docs = app_client.get("/docs")
     assert docs.status_code == 200 and "swagger" in docs.text.lower()
+    # Every script and style sheet the pages load is served here: they work offline.
+    for page in ("/docs", "/redoc"):
+        text = app_client.get(page).text
+        assert "https://" not in text and "http://" not in text, page
+        assets = re.findall(r'(?:src|href)="([^"]+\.(?:js|css))"', text)
+        assert assets and all(a.startswith("/") and not a.startswith("//") for a in assets), assets
+        for asset in assets:
+            answer = app_client.get(asset)
+            assert answer.status_code == 200 and len(answer.content) > 10_000, asset
     spec = app_client.get("/openapi.json").json()
     names = {p["name"] for p in spec["paths"]["/v1/predict"]["post"]["parameters"]}
     assert {"room", "frame", "viewpoint", "plane", "hand", "format"} <= names

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from affordgrasp.client import ServiceClient, ServiceRequestError
-from tests.service.helpers import SCHEMA, Server
+from tests.service.helpers import SCHEMA
 
 NPY = {"Content-Type": "application/x-npy"}
 
@@ -26,27 +26,6 @@ def _npy(array: np.ndarray) -> bytes:
     buffer = io.BytesIO()
     np.save(buffer, array)
     return buffer.getvalue()
-
-
-@pytest.fixture(scope="module")
-def servers(tmp_path_factory):
-    """A: two worker processes, queue 6, a token, a long deadline. B: one thread worker, queue 1,
-    a 1 MB body limit and a 3 s deadline. Both start at once (their models load side by side)."""
-    folder = tmp_path_factory.mktemp("servers")
-    token = folder / "token"
-    token.write_text("a-token\n")
-    token.chmod(0o600)
-    a = Server("--workers", "2", "--queue", "6", "--deadline", "300", "--grace", "300", "--token-file", str(token),
-               log=folder / "a.log")
-    b = Server("--workers", "1", "--queue", "1", "--deadline", "3", "--max-body-mb", "1", "--pool", "thread",
-               log=folder / "b.log")
-    try:
-        a.wait_ready()
-        b.wait_ready()
-        yield a, b
-    finally:
-        a.stop()
-        b.stop()
 
 
 def _fit_body(points: np.ndarray) -> bytes:

@@ -18,7 +18,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from affordgrasp.cli._options import ExecutorName, Units
+from affordgrasp.cli._options import ExecutorName, SimSplit, Units
 from affordgrasp.errors import AffordGraspError, CloudFormatError, DatasetError, InputError, OutputError
 
 if TYPE_CHECKING:
@@ -32,7 +32,8 @@ err_console = Console(stderr=True, highlight=False)
 
 # Exit codes: 0 success, 1 aborted, 2 usage (typer's own), 3 bad input or file, 4 the computation
 # failed on valid input, or an error no command expected (the last line of defence, in _app.py);
-# 5 some items of a batch failed (each is reported; the results of the others were written);
+# 5 some items of a batch or messages of a bag failed or were skipped (each is reported; the
+# results of the others were written);
 # 128 + the signal's number when SIGINT or SIGTERM stopped a command.
 EXIT_BAD_INPUT = 3
 EXIT_FAILED = 4
@@ -338,3 +339,18 @@ def writing(path: Path) -> Iterator[None]:
         if isinstance(exc, AffordGraspError):
             raise
         raise _output_error(path, exc) from None
+
+
+def simulated_views(dataset: Any, split: SimSplit, objects: list[str] | None, every: int,
+                    limit: int | None) -> list[Any]:
+    """The views of ``dataset`` a simulation command runs: those of ``split`` and ``objects``,
+    every ``every``-th of each object, the first ``limit``; none is an error."""
+    from affordgrasp.evaluation.sim.run import select_views
+
+    views = select_views(dataset, split=None if split is SimSplit.all else split.value, objects=objects or None,
+                         every=every)
+    if limit is not None:
+        views = views[:limit]
+    if not views:
+        raise InputError(f"expected views to simulate in {dataset.root}, got none for the split and objects given")
+    return views

@@ -20,6 +20,14 @@ DEFAULT_MODEL = DATA_ROOT / "models" / "attributes.npz"
 DEFAULT_CACHE = DATA_ROOT / "cache" / "features"
 
 
+class SimSplit(str, enum.Enum):
+    """Which objects' views are simulated (the built-in set's split, or all of them)."""
+
+    test = "test"
+    train = "train"
+    all = "all"
+
+
 class Units(str, enum.Enum):
     """Unit of the coordinates in the cloud file."""
 

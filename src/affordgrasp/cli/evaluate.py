@@ -23,6 +23,7 @@ from affordgrasp.cli._common import (
     progress_bar,
     reported_errors,
     schema,
+    simulated_views,
     staged_progress,
 )
 from affordgrasp.cli._options import (
@@ -31,6 +32,7 @@ from affordgrasp.cli._options import (
     RAY_ADDRESS,
     WORKERS,
     ExecutorName,
+    SimSplit,
     json_option,
     output_folder_option,
     schema_option,
@@ -60,14 +62,6 @@ class GraspData(str, enum.Enum):
 
     cornell = "cornell"
     builtin = "builtin"
-
-
-class SimSplit(str, enum.Enum):
-    """Which objects' views are simulated."""
-
-    test = "test"
-    train = "train"
-    all = "all"
 
 
 # -- evaluate kb ----------------------------------------------------------------------------------
@@ -129,12 +123,13 @@ def _print_loo(result: Any) -> None:
                        f"{100 / len(scores.classes):.1f} % balanced)", style="bold"))
     for table in (headline_table(result), per_object_table(result), ablation_table(result)):
         _show(table)
-    chosen: dict[tuple[float, float], int] = {}
+    chosen: dict[tuple[float, float, str], int] = {}
     for fold in result.folds:
-        key = (fold.tuning.chosen.label_free_weight, fold.tuning.chosen.irregular_residual)
-        chosen[key] = chosen.get(key, 0) + 1
-    console.print(Text("tuned per fold (label-free weight, irregular residual: folds): " + "; ".join(
-        f"{w:g}, {r:g}: {n}" for (w, r), n in sorted(chosen.items(), key=lambda kv: -kv[1]))))
+        c = fold.tuning.chosen
+        chosen[(c.label_free_weight, c.irregular_residual, c.class_prior)] = chosen.get(
+            (c.label_free_weight, c.irregular_residual, c.class_prior), 0) + 1
+    console.print(Text("tuned per fold (label-free weight, irregular residual, class prior: folds): " + "; ".join(
+        f"{w:g}, {r:g}, {p}: {n}" for (w, r, p), n in sorted(chosen.items(), key=lambda kv: -kv[1]))))
     timing = result.timing
     console.print(Text(f"time: {timing.head_fits} head models {timing.heads_s:.1f} s, {result.n_objects} folds "
                        f"{timing.folds_wall_s:.1f} s ({timing.folds_s / max(result.n_objects, 1):.2f} s of work per "
@@ -338,7 +333,7 @@ def _evaluate_sim(data_format: GraspData, path: Path | None, out: Path, *, limit
                   sim: bool) -> None:
     """``evaluate grasps --data builtin --sim``: the grasps executed in PyBullet."""
     from affordgrasp.evaluation.sim.results import scores_table, summary, write_sim_outputs
-    from affordgrasp.evaluation.sim.run import SimEvaluationOptions, evaluate_views, select_views
+    from affordgrasp.evaluation.sim.run import SimEvaluationOptions, evaluate_views
     from affordgrasp.pipeline.core import Pipeline
 
     with reported_errors():
@@ -351,12 +346,7 @@ def _evaluate_sim(data_format: GraspData, path: Path | None, out: Path, *, limit
         refuse_overwriting_inputs({"PATH": path}, {"--out": out})
     with reported_errors(), output_folder(out):
         dataset = built_dataset(Path(DEFAULT_DIR) if path is None else path, seed)
-        views = select_views(dataset, split=None if split is SimSplit.all else split.value,
-                             objects=objects or None, every=every)
-        if limit is not None:
-            views = views[:limit]
-        if not views:
-            raise InputError(f"expected views to simulate in {dataset.root}, got none for the split and objects given")
+        views = simulated_views(dataset, split, objects, every, limit)
         pipeline = Pipeline(hand="franka_hand")
         with progress_bar() as progress:
             records = evaluate_views(dataset, views, pipeline, options=options, progress=staged_progress(progress))

@@ -114,6 +114,7 @@ class _FoldState:
         return {a: {**heads.get(a, {}), **label_free.get(a, {})} for a in {*heads, *label_free}}
 
     def _fusion_of(self, candidate: Candidate) -> FusionOptions:
+        candidate = candidate.perceptual
         if candidate not in self.fusion:
             self.fusion[candidate] = candidate.fusion(self.data.options.fusion, self.data.perceived)
         return self.fusion[candidate]
@@ -140,7 +141,7 @@ class _FoldState:
 
     def training_view(self, i: int, key: frozenset[str], candidate: Candidate,
                       setting: EvidenceSetting) -> LabelledObservation:
-        cache_key = (i, key, candidate, setting.name)
+        cache_key = (i, key, candidate.perceptual, setting.name)
         if cache_key not in self.labelled:
             self.labelled[cache_key] = LabelledObservation(self.observation(i, key, candidate, setting),
                                                            {z: 1.0 for z in self.data.items[i].truth.affordances})
@@ -164,7 +165,8 @@ def run_fold(state: _FoldState, held_out: str) -> FoldOutcome:
     ranked: dict[tuple[str, str], dict[int, Ranked]] = {}
     observations: dict[int, Observation] = {}
     for setting in d.settings:
-        kb = KnowledgeBase(d.schema).fit([state.training_view(i, keys[i], chosen, setting) for i in train])
+        kb = KnowledgeBase(d.schema, class_prior=chosen.class_prior).fit(
+            [state.training_view(i, keys[i], chosen, setting) for i in train])
         for i in test:
             observation = state.observation(i, test_key, chosen, setting)
             if setting.name == d.observed:

@@ -84,9 +84,9 @@ def confusion_table(evaluation: LOOEvaluation) -> Table:
 def folds_table(evaluation: LOOEvaluation) -> Table:
     """Per fold: the settings chosen by its inner cross-validation, and its time."""
     rows = tuple((f.held_out, f"{f.tuning.chosen.label_free_weight:g}", f"{f.tuning.chosen.irregular_residual:g}",
-                  format_percent(None if math.isnan(f.tuning.score) else f.tuning.score),
+                  f.tuning.chosen.class_prior, format_percent(None if math.isnan(f.tuning.score) else f.tuning.score),
                   str(f.train_objects), str(f.train_views), f"{f.seconds:.2f}") for f in evaluation.folds)
     return Table(f"Settings tuned per fold (inner {len(evaluation.folds[0].tuning.candidates)}-candidate grid; "
                  f"head models: {evaluation.timing.head_fits} in {evaluation.timing.heads_s:.1f} s)",
-                 ("held out", "label-free weight", "irregular residual", "inner balanced top-1", "training objects",
+                 ("held out", "label-free weight", "irregular residual", "class prior", "inner balanced top-1", "training objects",
                   "training views", "seconds"), rows)

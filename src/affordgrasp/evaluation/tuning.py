@@ -14,13 +14,18 @@ again in every fold, from the fold's training objects only:
     shape source says ``irregular`` (:class:`~affordgrasp.perception.sources.ShapeRules`, set
     from the built-in views' residuals). Grid: 0.08, 0.12, 0.16, about the default.
 
-Each of the 12 candidates is scored by an inner cross-validation over the fold's training
+``class_prior``
+    The knowledge base's class prior (:class:`~affordgrasp.knowledge.kb.KnowledgeBase`):
+    ``balanced`` (every affordance alike before the evidence, the default) or ``training`` (the
+    training views' frequencies). Grid: both.
+
+Each of the 24 candidates is scored by an inner cross-validation over the fold's training
 objects (:class:`~sklearn.model_selection.GroupKFold`, an object's views never split): the
 knowledge base learns from the other inner folds' views and ranks the held-out ones with the
 ``bayes`` reasoner, and the candidate's score is the balanced top-1 over the inner held-out
 objects (:func:`~affordgrasp.evaluation.metrics.balanced_top1`). The best score wins; ties go
-to the candidate nearest the defaults (``label_free_weight`` 1, the options' own residual),
-then to the grid order. The training views' posteriors come from heads that saw neither the
+to the candidate nearest the defaults (``label_free_weight`` 1, the options' own residual, the
+balanced prior), then to the grid order. The training views' posteriors come from heads that saw neither the
 fold's held-out object nor the view's object, but may have seen another inner fold's object:
 the inner scores can be a little optimistic, alike for every candidate.
 """
@@ -40,7 +45,7 @@ from affordgrasp.errors import InputError
 from affordgrasp.evaluation.evidence_settings import HEAD, ROOM
 from affordgrasp.evaluation.metrics import balanced_top1
 from affordgrasp.knowledge.evidence import LabelledObservation, Observation
-from affordgrasp.knowledge.kb import KnowledgeBase
+from affordgrasp.knowledge.kb import CLASS_PRIORS, KnowledgeBase
 from affordgrasp.knowledge.schema import Schema
 from affordgrasp.perception.fusion import FusionOptions
 from affordgrasp.perception.perceiver import PerceptionOptions
@@ -50,10 +55,21 @@ __all__ = ["Candidate", "TuningGrid", "TuningResult", "bayes_ranking", "cross_va
 
 @dataclass(frozen=True)
 class Candidate:
-    """One point of the grid (see the module docstring; both dimensionless)."""
+    """One point of the grid (see the module docstring; the numbers dimensionless)."""
 
     label_free_weight: float
     irregular_residual: float
+    class_prior: str = "balanced"
+
+    def __post_init__(self) -> None:
+        if self.class_prior not in CLASS_PRIORS:
+            raise InputError(f"expected class_prior in {', '.join(CLASS_PRIORS)}, got {self.class_prior!r}")
+
+    @property
+    def perceptual(self) -> Candidate:
+        """This candidate's perception settings alone (the views it shows do not depend on the
+        class prior, so they are computed once for both)."""
+        return Candidate(self.label_free_weight, self.irregular_residual)
 
     def perception(self, options: PerceptionOptions) -> PerceptionOptions:
         """``options`` with this candidate's shape rules."""
@@ -68,8 +84,9 @@ class Candidate:
                 weights[source] = float(options.weights.get(source, 1.0)) * self.label_free_weight
         return dataclasses.replace(options, weights=weights)
 
-    def to_dict(self) -> dict[str, float]:
-        return {"label_free_weight": self.label_free_weight, "irregular_residual": self.irregular_residual}
+    def to_dict(self) -> dict[str, float | str]:
+        return {"label_free_weight": self.label_free_weight, "irregular_residual": self.irregular_residual,
+                "class_prior": self.class_prior}
 
 
 def _values(values: Any, name: str) -> tuple[float, ...]:
@@ -86,21 +103,29 @@ class TuningGrid:
 
     label_free_weight: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0)
     irregular_residual: tuple[float, ...] = (0.08, 0.12, 0.16)
+    class_prior: tuple[str, ...] = CLASS_PRIORS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "label_free_weight", _values(self.label_free_weight, "label_free_weight"))
         object.__setattr__(self, "irregular_residual", _values(self.irregular_residual, "irregular_residual"))
+        priors = tuple(self.class_prior) if not isinstance(self.class_prior, str) else (self.class_prior,)
+        if not priors or len(set(priors)) != len(priors) or any(p not in CLASS_PRIORS for p in priors):
+            raise InputError(f"expected class_prior as distinct names among {', '.join(CLASS_PRIORS)}, "
+                             f"got {self.class_prior!r}")
+        object.__setattr__(self, "class_prior", priors)
 
     def candidates(self, options: PerceptionOptions = PerceptionOptions()) -> tuple[Candidate, ...]:
         """Every combination, in order of preference on ties: nearest the defaults first (in
         log distance), then grid order."""
         default = options.shape_rules.irregular_residual
-        grid = [Candidate(w, r) for w in self.label_free_weight for r in self.irregular_residual]
-        return tuple(sorted(grid, key=lambda c: abs(np.log(c.label_free_weight))
-                            + abs(np.log(c.irregular_residual / default))))
+        grid = [Candidate(w, r, p) for p in self.class_prior for w in self.label_free_weight
+                for r in self.irregular_residual]
+        return tuple(sorted(grid, key=lambda c: (c.class_prior != "balanced", abs(np.log(c.label_free_weight))
+                                                 + abs(np.log(c.irregular_residual / default)))))
 
-    def to_dict(self) -> dict[str, list[float]]:
-        return {"label_free_weight": list(self.label_free_weight), "irregular_residual": list(self.irregular_residual)}
+    def to_dict(self) -> dict[str, list[float] | list[str]]:
+        return {"label_free_weight": list(self.label_free_weight), "irregular_residual": list(self.irregular_residual),
+                "class_prior": list(self.class_prior)}
 
 
 @dataclass(frozen=True)
@@ -142,10 +167,10 @@ def bayes_ranking(kb: KnowledgeBase, observation: Observation) -> tuple[str, ...
 
 
 def cross_validated_balanced_top1(schema: Schema, labelled: Sequence[LabelledObservation], groups: Sequence[str],
-                                  primary: Sequence[str], *, folds: int = 3) -> float:
+                                  primary: Sequence[str], *, folds: int = 3, class_prior: str = "balanced") -> float:
     """Balanced top-1 of the ``bayes`` reasoner over grouped inner folds (NaN with fewer than
     two groups): ``labelled`` views, their ``groups`` (objects) and ``primary`` affordances,
-    row for row."""
+    row for row; the knowledge bases with ``class_prior``."""
     from sklearn.model_selection import GroupKFold
 
     groups_arr = np.asarray(groups)
@@ -154,7 +179,7 @@ def cross_validated_balanced_top1(schema: Schema, labelled: Sequence[LabelledObs
         return float("nan")
     hits: NDArray[np.float64] = np.zeros(len(labelled))
     for train, test in GroupKFold(n_splits=n_splits).split(np.zeros(len(labelled)), groups=groups_arr):
-        kb = KnowledgeBase(schema).fit([labelled[i] for i in train])
+        kb = KnowledgeBase(schema, class_prior=class_prior).fit([labelled[i] for i in train])
         for i in test:
             hits[i] = float(bayes_ranking(kb, labelled[i].observation)[0] == primary[i])
     names = sorted(set(groups))
@@ -173,7 +198,9 @@ def tune(schema: Schema, candidates: Sequence[Candidate], labelled: Sequence[Seq
     check_count(folds, "folds")
     if len(labelled) != len(candidates) or not candidates:
         raise InputError(f"expected one set of views per candidate ({len(candidates)}), got {len(labelled)}")
-    scores = tuple(cross_validated_balanced_top1(schema, views, groups, primary, folds=folds) for views in labelled)
+    scores = tuple(cross_validated_balanced_top1(schema, views, groups, primary, folds=folds,
+                                                 class_prior=candidate.class_prior)
+                   for candidate, views in zip(candidates, labelled))
     finite = [k for k, s in enumerate(scores) if np.isfinite(s)]
     best = max(finite, key=lambda k: (scores[k], -k)) if finite else 0
     return TuningResult(candidates[best], tuple(candidates), scores, frozenset(groups))

@@ -3,7 +3,8 @@
 Routes: ``POST /v1/predict`` and ``POST /v1/fit`` (see :mod:`~affordgrasp.service.inputs` for
 what they take; they answer the JSON of ``affordgrasp predict --json`` and ``fit --json``),
 ``GET /healthz`` (alive), ``GET /readyz`` (models loaded), ``GET /metrics`` (Prometheus text),
-and the OpenAPI description at ``/docs`` and ``/openapi.json``. Every answer of the ``/v1``
+and the OpenAPI description at ``/docs`` (Swagger UI), ``/redoc`` and ``/openapi.json``, whose
+pages need no network. Every answer of the ``/v1``
 routes carries the API version in the ``AffordGrasp-API-Version`` header.
 
 Limits, checked in this order before any work: the token (401), the declared body size
@@ -27,6 +28,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
+from fastapi_offline import FastAPIOffline
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
@@ -280,8 +282,10 @@ def create_app(settings: ServiceSettings = ServiceSettings()) -> FastAPI:
             warming.cancel()
             await asyncio.to_thread(service.pool.shutdown)
 
-    app = FastAPI(title="affordgrasp", version=__version__, lifespan=lifespan,
-                  description="Grasp affordances from point clouds: what an object is for, where and how to grasp it.")
+    # The documentation pages load Swagger UI and ReDoc from the installed package, not a CDN.
+    app = FastAPIOffline(title="affordgrasp", version=__version__, lifespan=lifespan,
+                         description="Grasp affordances from point clouds: what an object is for, where and how to "
+                                     "grasp it.")
     app.state.service = service
 
     @app.exception_handler(ServiceError)
