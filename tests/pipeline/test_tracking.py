@@ -23,6 +23,10 @@ from affordgrasp.pipeline.result import jsonable
 from affordgrasp.pipeline.tracking import _moved_grasps
 from tests.geometry.tabletop import camera_view, standing_object
 
+# The tracker's plane-following settings, as it passes them.
+_FOLLOW = {"search_m": TrackOptions().plane_search_m, "max_turn_rad": TrackOptions().max_plane_turn_rad,
+           "max_share_drop": TrackOptions().max_plane_share_drop}
+
 SCHEMA_JSON = json.loads(resources.files("affordgrasp").joinpath("data", "prediction.schema.json").read_text())
 
 
@@ -253,7 +257,7 @@ def test_without_a_table_the_search_runs_on_every_frame(pipeline):
 
 @given(turn_deg=st.floats(0.0, 3.0), lift_m=st.floats(-0.01, 0.01), seed=st.integers(0, 3))
 def test_following_a_nearby_plane_lands_on_the_table(turn_deg, lift_m, seed):
-    from affordgrasp.pipeline.tracking import _follow_plane
+    from affordgrasp.preprocess.follow import follow_plane
 
     scene = _table_scene(45.0, seed=seed)
     preprocess_options = pipeline_options().preprocess
@@ -261,7 +265,7 @@ def test_following_a_nearby_plane_lands_on_the_table(turn_deg, lift_m, seed):
     turn = Rotation.from_rotvec(np.radians(turn_deg) * axis / np.linalg.norm(axis)).as_matrix()
     start = SupportPlane(normal=turn @ scene.normal, offset_m=scene.offset_m + lift_m)
     share = float(np.mean(np.abs(scene.points_m @ scene.normal + scene.offset_m) < preprocess_options.plane_distance_m))
-    plane, detail = _follow_plane(scene.points_m, np.zeros(3), start, share, preprocess_options, TrackOptions())
+    plane, detail = follow_plane(scene.points_m, np.zeros(3), start, share, preprocess_options, **_FOLLOW)
     assert plane is not None, detail
     assert _angle_deg(plane.normal, scene.normal) < 0.5
     assert abs(plane.offset_m - scene.offset_m) < 0.002
@@ -269,7 +273,7 @@ def test_following_a_nearby_plane_lands_on_the_table(turn_deg, lift_m, seed):
 
 @given(turn_deg=st.floats(12.0, 40.0), seed=st.integers(0, 3))
 def test_following_a_plane_turned_too_far_gives_up(turn_deg, seed):
-    from affordgrasp.pipeline.tracking import _follow_plane
+    from affordgrasp.preprocess.follow import follow_plane
 
     scene = _table_scene(45.0, seed=seed)
     preprocess_options = pipeline_options().preprocess
@@ -279,7 +283,7 @@ def test_following_a_plane_turned_too_far_gives_up(turn_deg, seed):
     centre = np.array([0.0, 0.0, 0.8])
     normal = turn @ scene.normal
     start = SupportPlane(normal=normal, offset_m=-float(normal @ centre))
-    plane, detail = _follow_plane(scene.points_m, np.zeros(3), start, 0.5, preprocess_options, TrackOptions())
+    plane, detail = follow_plane(scene.points_m, np.zeros(3), start, 0.5, preprocess_options, **_FOLLOW)
     assert plane is None and detail
 
 

@@ -54,6 +54,7 @@ from affordgrasp.perception.perceiver import AttributePerceiver
 from affordgrasp.pipeline.core import Pipeline, feature_pool, prepare_cloud
 from affordgrasp.pipeline.result import PredictionResult, TrackingInfo
 from affordgrasp.preprocess.options import PreprocessOptions
+from affordgrasp.preprocess.follow import follow_plane, plane_share
 from affordgrasp.preprocess.plane import find_support_plane
 
 __all__ = ["TrackOptions", "Tracker"]
@@ -319,13 +320,16 @@ class Tracker:
         """The pre-processing's plane step: the last frame's plane followed, or else RANSAC."""
         why = ""
         if self._plane is not None:
-            plane, detail = _follow_plane(points_m, viewpoint_m, *self._plane, options, self.options)
+            plane, detail = follow_plane(points_m, viewpoint_m, *self._plane, options,
+                                         search_m=self.options.plane_search_m,
+                                         max_turn_rad=self.options.max_plane_turn_rad,
+                                         max_share_drop=self.options.max_plane_share_drop)
             if plane is not None:
-                self._plane = (plane, _plane_share(points_m, plane, options))
+                self._plane = (plane, plane_share(points_m, plane, options))
                 return plane, detail
             why = f" (the previous frame's plane did not hold: {detail})"
         plane, detail = find_support_plane(points_m, viewpoint_m, options, rng)
-        self._plane = None if plane is None else (plane, _plane_share(points_m, plane, options))
+        self._plane = None if plane is None else (plane, plane_share(points_m, plane, options))
         return plane, detail + why
 
     def _fit(self, points_m: NDArray[np.float64], centroid: NDArray[np.float64],
@@ -385,82 +389,6 @@ class Tracker:
         if reasons:
             logger.debug("frame %d: candidates, cues and regions found again (%s)", self.frames_, ", ".join(reasons))
         return bool(reasons)
-
-
-def _plane_share(points_m: NDArray[np.float64], plane: SupportPlane, options: PreprocessOptions) -> float:
-    return float(np.mean(np.abs(plane.signed_distance(points_m)) < options.plane_distance_m))
-
-
-_FOLLOW_POINTS = 2000
-
-
-def _follow_plane(points_m: NDArray[np.float64], viewpoint_m: NDArray[np.float64], last: SupportPlane,
-                  last_share: float, options: PreprocessOptions,
-                  track: TrackOptions) -> tuple[SupportPlane | None, str]:
-    """The support plane of this frame's ``points_m`` ((n, 3) metres) followed from the last
-    frame's ``last`` (which held the share ``last_share`` of its points), its normal towards
-    ``viewpoint_m``; or None and why not.
-
-    Tukey-weighted least squares on the points within a shrinking band of the current
-    estimate (``plane_search_m``, halved down to twice the plane's band): the table dominates
-    the band, the few object points in it lose their weight as the band narrows. Then the
-    inliers are refined as RANSAC's best candidate is (SVD) and tested: as large as the last
-    frame's plane (``max_plane_share_drop``), turned by at most ``max_plane_turn_rad``, seen
-    steeply enough, with most off-plane points on the viewpoint's side: the tests RANSAC's
-    candidates pass. The evidence that it is a support and not a face of the object
-    (:func:`~affordgrasp.preprocess.plane.support_evidence`) is the last frame's: a plane this
-    close to it, holding as much of the view, is the same table.
-    """
-    band = options.plane_distance_m
-    normal, offset = last.normal, last.offset_m
-    width = track.plane_search_m
-    # Every k-th point steers the estimate (a few thousand pin a plane far below the band);
-    # all of them make the inliers.
-    sample = points_m[:: max(1, len(points_m) // _FOLLOW_POINTS)]
-    while True:
-        distance = sample @ normal + offset
-        near = np.abs(distance) < width
-        if np.count_nonzero(near) < options.min_plane_points:
-            return None, f"fewer than {options.min_plane_points} points within {width * 1e3:g} mm of it"
-        weights = (1.0 - (distance[near] / width) ** 2) ** 2
-        centroid = weights @ sample[near] / weights.sum()
-        offsets = sample[near] - centroid
-        normal = np.linalg.eigh((offsets * weights[:, None]).T @ offsets)[1][:, 0]
-        offset = -float(normal @ centroid)
-        if width <= 2 * band:
-            break
-        width = max(width / 2, 2 * band)
-    distance = points_m @ normal + offset
-    members = np.abs(distance) < band
-    n, n_members = len(points_m), int(np.count_nonzero(members))
-    if n_members < options.min_plane_points:
-        return None, f"{n_members} points within {band * 1e3:g} mm of it"
-    centroid = points_m[members].mean(axis=0)
-    normal = np.linalg.svd(points_m[members] - centroid, full_matrices=False)[2][-1]
-    offset = -float(normal @ centroid)
-    height = float(normal @ viewpoint_m + offset)
-    if height < 0:
-        normal, offset, height = -normal, -offset, -height
-    distance = points_m @ normal + offset
-    members = np.abs(distance) < band
-    share = float(np.mean(members))
-    turn = math.acos(float(np.clip(normal @ last.normal, -1.0, 1.0)))
-    n_off = n - int(np.count_nonzero(members))
-    above = int(np.count_nonzero(distance >= band))
-    least = max(options.min_plane_fraction, (1.0 - track.max_plane_share_drop) * last_share)
-    if share < least:
-        return None, f"{share:.1%} of the points within {band * 1e3:g} mm of it (< {least:.1%})"
-    if turn > track.max_plane_turn_rad:
-        return None, f"it turned {math.degrees(turn):.1f} deg (> {math.degrees(track.max_plane_turn_rad):g})"
-    if height < math.sin(math.radians(options.min_view_angle_deg)) * float(np.linalg.norm(viewpoint_m - centroid)):
-        return None, f"it is seen at less than {options.min_view_angle_deg:g} deg from the viewpoint"
-    if above <= options.min_viewpoint_side_fraction * n_off:
-        return None, f"{above} of the {n_off} points off it are on the viewpoint's side"
-    plane = SupportPlane(normal=normal, offset_m=offset)
-    return plane, (f"plane with {share:.1%} of the points within {band * 1e3:g} mm: normal "
-                   f"({plane.normal[0]:.3f}, {plane.normal[1]:.3f}, {plane.normal[2]:.3f}), offset "
-                   f"{plane.offset_m:.3f} m; the previous frame's plane followed (turned "
-                   f"{math.degrees(turn):.1f} deg), no RANSAC search")
 
 
 def _surface_change_m(old: Superquadric, new: Superquadric) -> float:
