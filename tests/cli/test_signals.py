@@ -21,6 +21,7 @@ import numpy as np
 
 from affordgrasp.datasets.builtin import is_built, load_builtin
 from tests.cli.test_predict_bag import CLOUDS, _write_bag
+from tests.terminal import default_stop_signals
 
 _ENTRY = "from affordgrasp.cli import main; main()"
 _SETTLE_S = 60.0  # the most a stopped command may take to clean up and exit
@@ -35,7 +36,8 @@ def _stop(args: list[str], *, cwd: Path, rng: np.random.Generator, signum: int =
     Ctrl-C is). Return the exit code and stderr; with ``group_left``, first check that no process
     of the command's group outlived it."""
     proc = subprocess.Popen([sys.executable, "-c", _ENTRY, *args], cwd=cwd, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=default_stop_signals)
     _PID[:] = [proc.pid]
     try:
         deadline = time.monotonic() + _SETTLE_S

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.terminal import default_stop_signals
+
 _SETTLE_S = 120.0  # the most a start-up on a busy machine may take to reach a point and exit
 
 # Runs the console script's ``from affordgrasp.cli import main; main()`` with the process held at
@@ -70,7 +72,8 @@ def _one_stop_line(code: int, stderr: str, signum: int) -> None:
 
 def _run_held(hold: str, signum: int, args: list[str]) -> tuple[int, str]:
     proc = subprocess.Popen([sys.executable, "-c", _LAUNCHER, hold, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=default_stop_signals)
     try:
         line = _read_line(proc.stdout, _SETTLE_S)
         ended = proc.poll() is not None
@@ -124,7 +127,7 @@ def test_the_console_script_stopped_early(seed):
     if not script.is_file():
         pytest.skip("no installed console script beside the interpreter")
     proc = subprocess.Popen([str(script), "--version"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=default_stop_signals)
     try:
         deadline = time.monotonic() + _SETTLE_S
         while not _handles(proc.pid, signal.SIGTERM) and proc.poll() is None and time.monotonic() < deadline:
