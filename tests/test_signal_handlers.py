@@ -10,6 +10,7 @@ import threading
 import pytest
 
 from affordgrasp._signals import STOP_SIGNALS, handling, stop_line
+from tests.terminal import default_stop_signals
 
 
 def _mine(signum, frame):
@@ -86,7 +87,8 @@ def test_exit_now_ends_with_one_line_after_what_was_printed(signum):
                "    sys.stdout.write('printed before')\n"  # buffered: no newline, stdout a pipe
                f"    signal.raise_signal({int(signum)})\n"
                "    time.sleep(60)\n")
-    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120, check=False)
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120, check=False,
+                          preexec_fn=default_stop_signals)
     assert done.returncode == 128 + signum, done.stderr
     assert done.stdout == "printed before"
     assert done.stderr == stop_line(signum) + "\n"
@@ -116,3 +118,35 @@ def test_the_service_leaves_a_repeated_stop_to_the_server(restored):
             signal.raise_signal(signum)  # returns: neither the process ends nor anything raises
     assert signal.getsignal(signal.SIGINT) is _theirs
 
+
+
+def test_a_stop_inside_a_weakref_callback_is_delivered_again(restored, capsys):
+    """A signal whose handler raises inside a finalizer cannot propagate from there (Python
+    prints "Exception ignored" and goes on): the command line sends it again."""
+    import time
+    import weakref
+
+    from affordgrasp.cli._app import Stopped, _signals_raise
+
+    class Thing:
+        pass
+
+    signal.signal(signal.SIGTERM, _theirs)
+    in_callback: list[bool] = []
+
+    def callback(_ref: object) -> None:
+        in_callback.append(True)
+        signal.raise_signal(signal.SIGTERM)  # the handler runs here, in the callback
+        in_callback.append(False)  # never reached: Stopped was raised on the line before
+
+    with pytest.raises(Stopped) as stopped, _signals_raise():
+        thing = Thing()
+        ref = weakref.ref(thing, callback)
+        del thing  # the callback runs now (CPython: reference counting)
+        assert ref() is None and in_callback == [True]
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            time.sleep(0.001)
+    assert stopped.value.signum == signal.SIGTERM
+    assert "Exception ignored" not in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is _theirs

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import signal
 import sys
+import threading
 import traceback
 from collections.abc import Iterator
 from types import FrameType
@@ -58,8 +60,34 @@ def _signals_raise() -> Iterator[None]:
     main thread while the command runs; the previous handlers come back afterwards (an ignored
     signal stays ignored; a command run from another thread leaves signals alone)."""
     _received.clear()
-    with handling(_raise_stopped):
-        yield
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = functools.partial(_stop_again, previous_hook)
+    try:
+        with handling(_raise_stopped):
+            yield
+    finally:
+        sys.unraisablehook = previous_hook
+
+
+_REDELIVER_S = 0.01
+
+
+def _stop_again(previous_hook: Any, unraisable: Any) -> None:
+    """``sys.unraisablehook`` while a command runs (``previous_hook`` takes any other).
+
+    A signal that arrives while a finalizer or a weak reference's callback runs raises
+    :class:`Stopped` where Python cannot pass it on: it would print a traceback and go on as if
+    nothing happened. The stop is sent again a moment later instead, from another thread (the
+    handler still runs in the main thread, by then most likely outside the callback; if not,
+    this repeats).
+    """
+    stop = unraisable.exc_value
+    if isinstance(stop, Stopped):
+        timer = threading.Timer(_REDELIVER_S, os.kill, (os.getpid(), stop.signum))
+        timer.daemon = True
+        timer.start()
+        return
+    previous_hook(unraisable)
 
 
 def debugging() -> bool:
