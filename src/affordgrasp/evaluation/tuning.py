@@ -24,10 +24,11 @@ objects (:class:`~sklearn.model_selection.GroupKFold`, an object's views never s
 knowledge base learns from the other inner folds' views and ranks the held-out ones with the
 ``bayes`` reasoner, and the candidate's score is the balanced top-1 over the inner held-out
 objects (:func:`~affordgrasp.evaluation.metrics.balanced_top1`). The best score wins; ties go
-to the candidate nearest the defaults (``label_free_weight`` 1, the options' own residual, the
-balanced prior), then to the grid order. The training views' posteriors come from heads that saw neither the
-fold's held-out object nor the view's object, but may have seen another inner fold's object:
-the inner scores can be a little optimistic, alike for every candidate.
+to the balanced prior, then to the candidate nearest the defaults (``label_free_weight`` 1,
+the options' own residual), then to the grid order. The training views' posteriors come from
+heads that saw neither the fold's held-out object nor the view's object, but may have seen
+another inner fold's object: the inner scores can be a little optimistic, alike for every
+candidate.
 """
 
 from __future__ import annotations
@@ -115,8 +116,8 @@ class TuningGrid:
         object.__setattr__(self, "class_prior", priors)
 
     def candidates(self, options: PerceptionOptions = PerceptionOptions()) -> tuple[Candidate, ...]:
-        """Every combination, in order of preference on ties: nearest the defaults first (in
-        log distance), then grid order."""
+        """Every combination, in order of preference on ties: the balanced prior first, then
+        nearest the defaults (in log distance), then grid order."""
         default = options.shape_rules.irregular_residual
         grid = [Candidate(w, r, p) for p in self.class_prior for w in self.label_free_weight
                 for r in self.irregular_residual]
